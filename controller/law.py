@@ -1,0 +1,203 @@
+"""The three modes behind one interface: same observation in, same `Command` out.
+
+- standalone: v_s = saturate(v_h); the robot's command and every performance are still computed
+  and logged, but the robot does not contribute (the paper's "v_s = v_h").
+- shared: the paper's law. v_r = K_a (x_d - x) (eq. 3); raw = eta_r v_r + eta_h v_h (eq. 4);
+  v = eta_s raw (eq. 5), zero while |f| is below the input threshold (the gate); a first-order
+  low-pass (b = exp(-2 pi f_c dt), y = b y + (1 - b) v) and saturation of the norm at v_max.
+- impedance: the IC baseline (after Zhang et al. 2020). A force field around the path is added to
+  the person's force before the same admittance: no normal force inside a tunnel of radius r_t;
+  outside, a spring K_n (|e_n| - r_t) toward the path with damping on the normal velocity; and,
+  while the person contributes, a constant force F_t along the direction of travel.
+
+Logged eta_s: in shared mode the performance of the raw command; in the others that of v_s.
+eta_exec, the performance of the executed v_s in every mode, is the figure comparable across modes.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.admittance import Admittance
+from controller.follower import FollowerResult, follow
+from controller.params import MODES, LawParams, ParameterError
+from controller.paths import Path
+from controller.performance import Context, Performance
+from controller.vec import EPS, Vec, norm, saturate
+
+ZERO = (0.0, 0.0, 0.0)
+
+
+@dataclass(slots=True)
+class Command:
+    """What one step of any mode produces (vectors (3,), m/s or m)."""
+
+    v_h: np.ndarray
+    """Human command, the admittance of the person's force, eq. (2)."""
+    v_r: np.ndarray
+    """Robot command, eq. (3)."""
+    v_s: np.ndarray
+    """Executed command, after filter and saturation."""
+    x_d: np.ndarray
+    """Goal of the path follower, m."""
+    s_near: float
+    eta_h: float
+    eta_r: float
+    eta_s: float
+    eta_exec: float
+    factors_h: tuple[float, ...]
+    """Each performance factor of v_h, in the order of `Law.factor_names`."""
+    factors_r: tuple[float, ...]
+    factors_s: tuple[float, ...]
+    factors_exec: tuple[float, ...]
+    f_field: np.ndarray
+    """Force the mode adds to the person's (impedance only; zero otherwise), N."""
+
+
+class Law(ABC):
+    """One mode of the law on one path; `step` once per control period `params.dt`.
+
+    The 1 kHz path computes on tuples of floats (see `controller.vec`) and allocates only the
+    arrays of the returned `Command`.
+    """
+
+    mode: str
+
+    def __init__(self, params: LawParams, path: Path) -> None:
+        self.params = params
+        self.path = path
+        self.performance = Performance(
+            (
+                ("smoothness", params.smoothness_weight, params.smoothness_slope),
+                ("directness", params.directness_weight, params.directness_slope),
+            )
+        )
+        self.factor_names = self.performance.names
+        self._human = Admittance(params.mass, params.damping, params.dt, params.force_deadband)
+        self.v_prev: tuple[float, float, float] = ZERO
+
+    def reset(self) -> None:
+        """Back to rest: every internal velocity zero."""
+        self._human.reset()
+        self.v_prev = ZERO
+
+    def step(self, x: Vec, f: Vec) -> Command:
+        """One period: EE position x (m) and measured force f (N) in, the command record out."""
+        p = self.params
+        xs = tuple(np.asarray(x, dtype=float).tolist())
+        fs = tuple(np.asarray(f, dtype=float).tolist())
+        goal = follow(self.path, xs, p.dilation, p.rho_min)
+        context = Context(self.v_prev, goal.tangent.tolist())
+        v_h = self._human.step(fs)
+        k = p.attraction
+        xd = goal.x_d.tolist()
+        v_r = (k * (xd[0] - xs[0]), k * (xd[1] - xs[1]), k * (xd[2] - xs[2]))
+        eta_h, factors_h = self.performance(v_h, context)
+        eta_r, factors_r = self.performance(v_r, context)
+        v_s, eta_s, factors_s, f_field = self._execute(
+            xs, fs, v_h, v_r, eta_h, eta_r, goal, context
+        )
+        eta_exec, factors_exec = self.performance(v_s, context)
+        self.v_prev = v_s
+        return Command(
+            np.array(v_h), np.array(v_r), np.array(v_s), goal.x_d, goal.s_near,
+            eta_h, eta_r, eta_s, eta_exec, factors_h, factors_r, factors_s, factors_exec,
+            np.array(f_field),
+        )  # fmt: skip
+
+    @abstractmethod
+    def _execute(
+        self,
+        x: Vec,
+        f: Vec,
+        v_h: Vec,
+        v_r: Vec,
+        eta_h: float,
+        eta_r: float,
+        goal: FollowerResult,
+        context: Context,
+    ) -> tuple[Vec, float, tuple[float, ...], Vec]:
+        """(v_s, eta_s, factors_s, f_field) of this mode."""
+
+
+class Standalone(Law):
+    mode = "standalone"
+
+    def _execute(self, x, f, v_h, v_r, eta_h, eta_r, goal, context):
+        v_s = saturate(v_h, self.params.v_max)
+        eta_s, factors_s = self.performance(v_s, context)
+        return v_s, eta_s, factors_s, ZERO
+
+
+class Shared(Law):
+    mode = "shared"
+
+    def __init__(self, params: LawParams, path: Path) -> None:
+        super().__init__(params, path)
+        self._b = math.exp(-2.0 * math.pi * params.cutoff_hz * params.dt)
+        self._filtered = ZERO
+
+    def reset(self) -> None:
+        super().reset()
+        self._filtered = ZERO
+
+    def _execute(self, x, f, v_h, v_r, eta_h, eta_r, goal, context):
+        p = self.params
+        raw = tuple(eta_r * r + eta_h * h for r, h in zip(v_r, v_h, strict=True))
+        eta_s, factors_s = self.performance(raw, context)
+        gate_open = not p.input_gate or norm(f) > p.input_threshold
+        gain = eta_s if gate_open else 0.0
+        b = self._b
+        self._filtered = tuple(
+            b * y + (1.0 - b) * gain * v for y, v in zip(self._filtered, raw, strict=True)
+        )
+        return saturate(self._filtered, p.v_max), eta_s, factors_s, ZERO
+
+
+class Impedance(Law):
+    mode = "impedance"
+
+    def __init__(self, params: LawParams, path: Path) -> None:
+        super().__init__(params, path)
+        self._total = Admittance(params.mass, params.damping, params.dt, params.force_deadband)
+
+    def reset(self) -> None:
+        super().reset()
+        self._total.reset()
+
+    def field_force(self, x: Vec, f: Vec, goal: FollowerResult, v_prev: Vec) -> Vec:
+        """f_ic (N): the tunnel's normal spring-damper plus the tangential assistance."""
+        p = self.params
+        e_n = [xi - pi for xi, pi in zip(x, self.path.point(goal.s_near).tolist(), strict=True)]
+        dist = norm(e_n)
+        force = [0.0, 0.0, 0.0]
+        if dist > p.tunnel_radius and dist > EPS:
+            n = [e / dist for e in e_n]
+            v_n = v_prev[0] * n[0] + v_prev[1] * n[1] + v_prev[2] * n[2]
+            push = p.normal_stiffness * (dist - p.tunnel_radius) + p.normal_damping * v_n
+            force = [-push * ni for ni in n]
+        if norm(f) > p.input_threshold:
+            push = p.tangential_force
+            force = [fi + push * ti for fi, ti in zip(force, goal.tangent, strict=True)]
+        return force
+
+    def _execute(self, x, f, v_h, v_r, eta_h, eta_r, goal, context):
+        f_field = self.field_force(x, f, goal, context.v_prev)
+        total = [fi + ci for fi, ci in zip(f, f_field, strict=True)]
+        v_s = saturate(self._total.step(total), self.params.v_max)
+        eta_s, factors_s = self.performance(v_s, context)
+        return v_s, eta_s, factors_s, f_field
+
+
+LAWS: dict[str, type[Law]] = {law.mode: law for law in (Standalone, Shared, Impedance)}
+
+
+def make_law(mode: str, params: LawParams, path: Path) -> Law:
+    """The one place that picks a mode's law by name."""
+    if mode not in LAWS:
+        raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    return LAWS[mode](params, path)

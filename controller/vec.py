@@ -1,0 +1,39 @@
+"""3-vector arithmetic for the 1 kHz path.
+
+The law's inner loop works on tuples of floats: indexing a tuple is ~10x faster than indexing a
+small numpy array, and a 3-element numpy operation costs far more than its arithmetic.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+Vec = Sequence[float]
+"""A 3-vector: a tuple, a list or an array of 3 floats."""
+
+EPS = 1e-9
+"""Norm below which a vector counts as zero (m/s for velocities)."""
+
+
+def norm(v: Vec) -> float:
+    vx, vy, vz = v
+    return math.sqrt(vx * vx + vy * vy + vz * vz)
+
+
+def angle(a: Vec, b: Vec) -> float:
+    """angle(a, b) = atan2(|a x b|, a . b), in [0, pi] (rad)."""
+    ax, ay, az = a
+    bx, by, bz = b
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
+
+
+def saturate(v: Vec, limit: float) -> tuple[float, float, float]:
+    """v scaled down so that |v| <= limit."""
+    vx, vy, vz = v
+    n = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if n > limit:
+        k = limit / n
+        return (vx * k, vy * k, vz * k)
+    return (vx, vy, vz)
