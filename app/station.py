@@ -1,0 +1,115 @@
+"""One FR3 with the law: the data flow of one 1 kHz control step.
+
+input force (mouse handle through the forearm spring | simulated volunteer) -> plant (MuJoCo)
+-> measured force + EE position -> law -> v_s -> Cartesian velocity interface -> plant.
+
+The live sessions, the study and the benchmark all step a `Station`, so each runs the same loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller import Command, LawParams, Path, make_law
+from controller.paths import Circle
+from robot.robot import Robot
+
+SAMPLE_VECTORS = ("x", "handle", "f", "f_person", "v_h", "v_r", "v_s", "x_d", "f_field")
+SAMPLE_SCALARS = ("s_near", "eta_h", "eta_r", "eta_s", "eta_exec")
+FACTOR_NAMES = ("smoothness", "directness")
+FACTOR_COLUMNS = tuple(f"{who}_{name}" for who in ("h", "r", "s", "exec") for name in FACTOR_NAMES)
+SAMPLE_COLUMNS = (
+    "t",
+    *(f"{name}{axis}" for name in SAMPLE_VECTORS for axis in "xyz"),
+    *SAMPLE_SCALARS,
+    *FACTOR_COLUMNS,
+    "safety_ok",
+)
+"""Columns of one recorded sample (samples.csv and the SQLite `samples` table), in order."""
+
+
+def study_circle(robot: Robot, radius: float = 0.05) -> Circle:
+    """The study's path: a 5 cm circle in the horizontal plane, traversed clockwise, through the
+    EE's home position (its start, at angle 0 from the centre)."""
+    home = robot.ee_home
+    return Circle(home - np.array([radius, 0.0, 0.0]), radius, clockwise=True)
+
+
+@dataclass(frozen=True, slots=True)
+class ForearmSpring:
+    """The virtual forearm: a spring from the hand handle to the EE, f = K (handle - x),
+    with its norm capped at `max_force`. K in N/m, max_force in N."""
+
+    stiffness: float = 200.0
+    max_force: float = 40.0
+
+    def force(self, handle: np.ndarray, x: np.ndarray) -> np.ndarray:
+        f = self.stiffness * (handle - x)
+        n = math.sqrt(float(f @ f))
+        return f * (self.max_force / n) if n > self.max_force else f
+
+
+class Station:
+    """The robot, the law of the current mode and the clock of one control loop."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        mode: str = "shared",
+        params: LawParams | None = None,
+        path: Path | None = None,
+    ) -> None:
+        self.robot = robot
+        self.params = params or LawParams()
+        self.path = path or study_circle(robot)
+        self.law = make_law(mode, self.params, self.path)
+        self.t = 0.0
+        self.state = robot.sense()
+        self.last: Command | None = None
+
+    @property
+    def mode(self) -> str:
+        return self.law.mode
+
+    def configure(self, mode: str | None = None, params: LawParams | None = None) -> None:
+        """Switch mode and/or parameters; the new law starts from rest."""
+        self.params = params or self.params
+        self.law = make_law(mode or self.mode, self.params, self.path)
+
+    def reset(self) -> None:
+        """Robot home, law at rest, clock at zero."""
+        self.robot.reset()
+        self.law.reset()
+        self.t = 0.0
+        self.state = self.robot.sense()
+        self.last = None
+
+    def step(self, f_person: np.ndarray) -> Command:
+        """One control period under the person's force f_person (N) on the forearm."""
+        robot = self.robot
+        robot.apply_person_force(f_person)
+        self.state = robot.sense()
+        command = self.law.step(self.state.x, self.state.f)
+        robot.command(command.v_s)
+        self.t += self.params.dt
+        self.last = command
+        return command
+
+    def sample(self, command: Command, f_person: np.ndarray, handle: np.ndarray) -> list[float]:
+        """The recorded row of this step, in SAMPLE_COLUMNS order."""
+        state = self.state
+        row = [self.t]
+        for vector in (
+            state.x, handle, state.f, f_person, command.v_h, command.v_r, command.v_s,
+            command.x_d, command.f_field,
+        ):  # fmt: skip
+            row.extend(np.asarray(vector, dtype=float).tolist())
+        row += [command.s_near, command.eta_h, command.eta_r, command.eta_s, command.eta_exec]
+        for factors in (command.factors_h, command.factors_r, command.factors_s,
+                        command.factors_exec):  # fmt: skip
+            row.extend(factors)
+        row.append(1.0 if state.safety_ok else 0.0)
+        return row
