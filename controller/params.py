@@ -35,7 +35,7 @@ class LawParams:
         0.0, 0.0, 50.0, "N", "force norm below which the admittance sees zero force"
     )
     attraction: float = _param(1.0, 0.0, 100.0, "1/s", "attraction gain K_a of eq. (3)")
-    dilation: float = _param(1.02, 1.0 + 1e-6, 10.0, "", "sphere dilation index lambda, Sec. 2.4")
+    dilation: float = _param(1.02, 1.0001, 10.0, "", "sphere dilation index lambda, Sec. 2.4")
     rho_min: float = _param(0.015, 1e-4, 1.0, "m", "minimum radius rho_min of the sphere S")
     smoothness_weight: float = _param(0.5, 0.0, 1.0, "", "weight w_1 of smoothness, eq. (6)")
     directness_weight: float = _param(0.5, 0.0, 1.0, "", "weight w_2 of directness, eq. (6)")
