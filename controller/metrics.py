@@ -166,7 +166,7 @@ def command_variation(
 ) -> float:
     """Share (%) of analysed contributing samples whose |f| differs by more than
     `variation_ratio` from its value `variation_window` earlier."""
-    earlier = np.searchsorted(t, t - params.variation_window + 1e-9)
+    earlier = np.searchsorted(t, t - params.variation_window - 1e-9)
     has_past = t - t[0] >= params.variation_window - 1e-9
     contributing = analysed & has_past & (force > params.input_threshold)
     if not np.any(contributing):
