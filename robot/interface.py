@@ -108,7 +108,6 @@ class RateLimiter:
         """Last limited velocity."""
         self.acceleration = np.zeros(3)
         """Last limited acceleration (finite difference of `velocity`)."""
-        self._buf = np.zeros(3)
 
     def reset(self) -> None:
         """Start from rest."""
@@ -118,40 +117,36 @@ class RateLimiter:
     def limit(self, desired: np.ndarray) -> np.ndarray:
         """Limit `desired` (3,) against the last velocity and acceleration; return the
         limited velocity (the internal `velocity` buffer)."""
-        v, a, j = self.velocity, self.acceleration, self._buf
+        # Plain floats: for 3-vectors they are several times faster than numpy calls.
+        v0, v1, v2 = self.velocity.tolist()
+        a0, a1, a2 = self.acceleration.tolist()
+        d0, d1, d2 = desired.tolist()
         # jerk = ((desired - v) / DT - a) / DT, clipped to the jerk ball
-        np.subtract(desired, v, out=j)
-        j *= 1.0 / DT
-        j -= a
-        j *= 1.0 / DT
-        norm = math.sqrt(j @ j)
+        j0 = ((d0 - v0) / DT - a0) / DT
+        j1 = ((d1 - v1) / DT - a1) / DT
+        j2 = ((d2 - v2) / DT - a2) / DT
+        norm = math.sqrt(j0 * j0 + j1 * j1 + j2 * j2)
         if norm > self.max_jerk:
-            j *= self.max_jerk / norm
-        # new acceleration, clipped to the velocity-dependent safe ball
-        j *= DT
-        j += a
-        speed = math.sqrt(v @ v)
-        safe = min(
-            self.max_acceleration,
-            max(0.0, (self.max_jerk / self.max_acceleration) * (self.max_velocity - speed)),
-        )
-        # Accelerating toward the velocity limit is capped by `safe`; slowing down is not.
-        cap = safe if j @ v > 0.0 else self.max_acceleration
-        norm = math.sqrt(j @ j)
+            s = self.max_jerk / norm
+            j0, j1, j2 = j0 * s, j1 * s, j2 * s
+        a0, a1, a2 = a0 + j0 * DT, a1 + j1 * DT, a2 + j2 * DT
+        # Accelerating toward the velocity limit is capped by the safe acceleration, which
+        # falls to zero at the limit no faster than the jerk limit allows; slowing down is not.
+        if a0 * v0 + a1 * v1 + a2 * v2 > 0.0:
+            speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            cap = (self.max_jerk / self.max_acceleration) * (self.max_velocity - speed)
+            cap = min(self.max_acceleration, max(0.0, cap))
+        else:
+            cap = self.max_acceleration
+        norm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
         if norm > cap:
-            j *= cap / norm
-        a[:] = j
-        j *= DT
-        v += j
-        return v
-
-
-@dataclass(frozen=True)
-class InterfaceOutput:
-    """What one interface step reports besides the joint targets."""
-
-    invalid_input: bool
-    """True when the commanded velocity was non-finite and zero was used instead."""
+            s = cap / norm
+            a0, a1, a2 = a0 * s, a1 * s, a2 * s
+        acc = self.acceleration
+        acc[0], acc[1], acc[2] = a0, a1, a2
+        vel = self.velocity
+        vel[0], vel[1], vel[2] = v0 + a0 * DT, v1 + a1 * DT, v2 + a2 * DT
+        return vel
 
 
 class CartesianVelocityInterface:
@@ -176,8 +171,10 @@ class CartesianVelocityInterface:
         margin = p.limit_margin
         self._lower = kinematics.lower + margin
         self._upper = kinematics.upper - margin
-        self._qd_max = kinematics.velocity_limit
+        self._inv_qd_max = 1.0 / kinematics.velocity_limit
         self._home = np.clip(HOME_Q, self._lower, self._upper)
+        self._low = self._lower.copy()
+        self._high = self._upper.copy()
         self.q_target = np.zeros(7)
         """Joint position target (rad, (7,))."""
         self.qd_target = np.zeros(7)
@@ -191,13 +188,17 @@ class CartesianVelocityInterface:
         self._posture = np.zeros(7)
         self._damped = np.zeros((6, 6))
         self._eye6 = np.eye(6)
-        self._bound = np.zeros(7)
+        self._ratio = np.zeros(7)
+        self._next = np.zeros(7)
 
     def reset(self, q: np.ndarray) -> None:
         """Start at rest at joint configuration `q` (rad, (7,)) and hold the orientation
         found there."""
         self.q_target[:] = q
         self.qd_target[:] = 0.0
+        # The target keeps `limit_margin` from the limits, or stays no nearer than it starts.
+        np.minimum(self._lower, self.q_target, out=self._low)
+        np.maximum(self._upper, self.q_target, out=self._high)
         self._filtered[:] = 0.0
         self.translation.reset()
         self.rotation.reset()
@@ -254,16 +255,18 @@ class CartesianVelocityInterface:
         qd[:] = jac.T @ np.linalg.solve(jjt, twist - jac @ posture)
         qd += posture
 
-        bound = self._bound
-        np.subtract(self._upper, self.q_target, out=bound)
-        bound *= 1.0 / DT
-        np.minimum(qd, np.maximum(bound, 0.0, out=bound), out=qd)
-        np.subtract(self._lower, self.q_target, out=bound)
-        bound *= 1.0 / DT
-        np.maximum(qd, np.minimum(bound, 0.0, out=bound), out=qd)
-        scale = float(np.max(np.abs(qd) / self._qd_max))
+        # Uniform scaling keeps the Cartesian direction; clipping the next target into the
+        # position band afterwards only shortens single joints' steps, so both limits hold.
+        ratio = np.abs(qd, out=self._ratio)
+        ratio *= self._inv_qd_max
+        scale = ratio.max()
         if scale > 1.0:
             qd *= 1.0 / scale
-
-        self.q_target += qd * DT
+        q = self.q_target
+        new = np.multiply(qd, DT, out=self._next)
+        new += q
+        np.clip(new, self._low, self._high, out=new)
+        np.subtract(new, q, out=qd)
+        qd *= 1.0 / DT
+        q[:] = new
         return self.q_target, qd

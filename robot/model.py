@@ -10,7 +10,6 @@ import hashlib
 import pathlib
 import tempfile
 
-import mujoco
 import numpy as np
 
 JOINT_NAMES: tuple[str, ...] = tuple(f"fr3_joint{i}" for i in range(1, 8))
@@ -74,6 +73,10 @@ def _menagerie_scene() -> pathlib.Path:
 
 
 def _with_ee_site(path: pathlib.Path) -> pathlib.Path:
+    # Imported here so that the pinocchio side (kinematics, interface) can use this module's
+    # names on a real robot without the simulator installed.
+    import mujoco
+
     try:
         spec = mujoco.MjSpec.from_file(str(path))
         model = spec.compile()

@@ -1,0 +1,118 @@
+"""The simulated world: MuJoCo at 1 ms steps, the FR3 joint servos and the person's force.
+
+Servo: each joint has a position actuator, force kp (ctrl - q) - kv qd clamped to the torque
+limit. Franka's joint controller is a PD on (q_target - q, qd_target - qd); adding kv qd_target
+through `qfrc_applied` would put the feedforward outside the clamp, and since kv = kp / 10 is
+stiff (kv qd alone exceeds 87 N m at 0.2 rad/s) the clamped actuator part saturates while the
+unclamped feedforward does not, and the arm runs away. So the feedforward goes into ctrl:
+ctrl = q_target + (kv / kp) qd_target gives kp (q_target - q) + kv (qd_target - qd), the same
+PD, clamped as a whole and integrated implicitly by MuJoCo. (Within 0.1 qd_target of a joint
+limit the ctrl range trims the feedforward, which only slows the approach to the limit.)
+
+Person's force: it acts at the `ee` site point, on the site's body, through `xfrc_applied`,
+which acts at the body's centre of mass, so the torque (p_site - p_com) x f is added. The step
+is split (`mj_step1`, then the force, then `mj_step2`) so that both positions come from the
+configuration being integrated, not the previous one.
+"""
+
+import pathlib
+
+import mujoco
+import numpy as np
+
+from robot.interface import DT
+from robot.model import EE_SITE, JOINT_NAMES, ModelError
+from robot.sensor import ForceSensor, SensorParams
+
+
+class Plant:
+    """One simulated FR3 with its servos, the person's force and the force sensor."""
+
+    def __init__(
+        self,
+        model_path: str | pathlib.Path,
+        sensor: SensorParams = SensorParams(),  # noqa: B008 (frozen, immutable)
+    ) -> None:
+        """Load `model_path` (an MJCF from `resolve_model`); the time step is set to DT."""
+        try:
+            self.model = mujoco.MjModel.from_xml_path(str(model_path))
+        except Exception as e:
+            raise ModelError(f"MuJoCo cannot load {model_path}: {e}") from e
+        m = self.model
+        m.opt.timestep = DT
+        self.data = mujoco.MjData(m)
+        joints = [m.joint(name) for name in JOINT_NAMES]
+        self._qpos = np.array([j.qposadr[0] for j in joints])
+        self._dof = np.array([j.dofadr[0] for j in joints])
+        actuators = []
+        for j in joints:
+            found = np.flatnonzero(
+                (m.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT) & (m.actuator_trnid[:, 0] == j.id)
+            )
+            if len(found) != 1:
+                raise ModelError(f"{model_path}: joint {j.name} needs exactly one actuator")
+            actuators.append(found[0])
+        self._act = np.array(actuators)
+        self.kp = m.actuator_gainprm[self._act, 0].copy()
+        """Servo position gains (N m/rad), from the actuators."""
+        self.kv = -m.actuator_biasprm[self._act, 2].copy()
+        """Servo velocity gains (N m s/rad), from the actuators' affine bias."""
+        if not (np.all(self.kp > 0) and np.allclose(m.actuator_biasprm[self._act, 1], -self.kp)):
+            raise ModelError(f"{model_path}: the joint actuators are not position servos")
+        self._lead = self.kv / self.kp
+        self._site = m.site(EE_SITE).id
+        self._body = int(m.site_bodyid[self._site])
+        self.person_force = np.zeros(3)
+        """Force the person applies at the `ee` site (N, world axes), held until changed."""
+        self.sensor = ForceSensor(sensor)
+        self.reset(np.zeros(7))
+
+    def reset(self, q: np.ndarray) -> None:
+        """At rest at joint configuration `q` (rad, (7,)), servos holding it, no force."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self._qpos] = q
+        self.data.ctrl[self._act] = q
+        self.person_force[:] = 0.0
+        self.sensor.reset()
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_person_force(self, force: np.ndarray) -> None:
+        """Set the person's force (N, (3,), world axes) acting from the next step on."""
+        self.person_force[:] = force
+
+    def measure_force(self) -> np.ndarray:
+        """One sensor sample of the person's (external) force (N, (3,))."""
+        return self.sensor.measure(self.person_force)
+
+    def step(self, q_target: np.ndarray, qd_target: np.ndarray) -> None:
+        """Advance DT with servo targets `q_target` (rad) and `qd_target` (rad/s), (7,) each."""
+        m, d = self.model, self.data
+        d.ctrl[self._act] = q_target + self._lead * qd_target
+        mujoco.mj_step1(m, d)
+        lever = d.site_xpos[self._site] - d.xipos[self._body]
+        d.xfrc_applied[self._body, :3] = self.person_force
+        d.xfrc_applied[self._body, 3:] = np.cross(lever, self.person_force)
+        mujoco.mj_step2(m, d)
+
+    @property
+    def q(self) -> np.ndarray:
+        """Measured joint positions (rad, (7,), a copy)."""
+        return self.data.qpos[self._qpos]
+
+    @property
+    def qd(self) -> np.ndarray:
+        """Measured joint velocities (rad/s, (7,), a copy)."""
+        return self.data.qvel[self._dof]
+
+    @property
+    def time(self) -> float:
+        """Simulated time (s)."""
+        return self.data.time
+
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo warnings raised so far, by name, those with a non-zero count only."""
+        return {
+            mujoco.mjtWarning(i).name: int(w.number)
+            for i, w in enumerate(self.data.warning)
+            if w.number
+        }

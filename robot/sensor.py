@@ -1,0 +1,64 @@
+"""Model of the force measurement: what the person applies, as Franka's estimated external
+wrench would report it, through a first-order low-pass, plus bias and Gaussian noise."""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot.interface import DT, ParameterError, check_range
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Force sensor model; the default is ideal (no bias, noise or filter)."""
+
+    bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Constant offset added to every reading (N, world axes), each within [-100, 100]."""
+    noise_std: float = 0.0
+    """Standard deviation of the additive white Gaussian noise per axis (N), in [0, 100]."""
+    bandwidth_hz: float | None = None
+    """Cut-off of the first-order low-pass (Hz), in (0, 500], or None for no filter."""
+    seed: int | None = None
+    """Seed of the noise generator (None: fresh entropy)."""
+
+    def __post_init__(self) -> None:
+        if len(self.bias) != 3:
+            raise ParameterError(f"bias={self.bias!r} must have 3 components")
+        for i, b in enumerate(self.bias):
+            check_range(f"bias[{i}]", b, -100.0, 100.0)
+        check_range("noise_std", self.noise_std, 0.0, 100.0)
+        if self.bandwidth_hz is not None:
+            check_range("bandwidth_hz", self.bandwidth_hz, 0.0, 500.0, low_open=True)
+
+
+class ForceSensor:
+    """Sampled at DT: y_k = y_{k-1} + alpha (f_k - y_{k-1}), alpha = 1 - exp(-2 pi f_c DT)
+    (exact discretisation of a first-order lag under zero-order hold), reading = y + bias + noise.
+    """
+
+    def __init__(self, params: SensorParams = SensorParams()) -> None:
+        self.params = params
+        self._alpha = (
+            1.0
+            if params.bandwidth_hz is None
+            else 1.0 - math.exp(-2.0 * math.pi * params.bandwidth_hz * DT)
+        )
+        self._bias = np.array(params.bias, dtype=float)
+        self._state = np.zeros(3)
+        self._noise = np.zeros(3)
+        self.reset()
+
+    def reset(self) -> None:
+        """Filter at rest (zero force), noise generator re-seeded."""
+        self._state[:] = 0.0
+        self._rng = np.random.default_rng(self.params.seed)
+
+    def measure(self, force: np.ndarray) -> np.ndarray:
+        """Advance one sample with the true external force (N, (3,)); return a new reading."""
+        self._state += self._alpha * (force - self._state)
+        reading = self._state + self._bias
+        if self.params.noise_std > 0.0:
+            self._rng.standard_normal(out=self._noise)
+            reading += self.params.noise_std * self._noise
+        return reading

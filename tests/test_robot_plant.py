@@ -1,0 +1,116 @@
+"""Plant conventions (servo PD with feedforward, the person's force at the `ee` point) and the
+force sensor model."""
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from robot.interface import DT, ParameterError
+from robot.model import BUNDLED_PATH, HOME_Q
+from robot.plant import Plant
+from robot.sensor import ForceSensor, SensorParams
+
+
+def test_ideal_sensor_reports_the_applied_force_exactly():
+    sensor = ForceSensor(SensorParams())
+    f = np.array([1.5, -2.0, 30.0])
+    np.testing.assert_array_equal(sensor.measure(f), f)
+
+
+def test_low_pass_step_response_is_the_exact_first_order_lag():
+    fc = 20.0
+    sensor = ForceSensor(SensorParams(bandwidth_hz=fc))
+    f = np.array([10.0, 0.0, -5.0])
+    for k in range(1, 51):
+        y = sensor.measure(f)
+        np.testing.assert_allclose(y, f * (1 - math.exp(-2 * math.pi * fc * k * DT)), rtol=1e-12)
+
+
+def test_bias_and_noise_statistics_and_reproducibility():
+    params = SensorParams(bias=(1.0, -2.0, 0.5), noise_std=0.5, seed=7)
+    sensor = ForceSensor(params)
+    readings = np.array([sensor.measure(np.zeros(3)) for _ in range(20000)])
+    np.testing.assert_allclose(readings.mean(axis=0), params.bias, atol=0.02)
+    np.testing.assert_allclose(readings.std(axis=0), 0.5, rtol=0.03)
+    sensor.reset()
+    np.testing.assert_array_equal(sensor.measure(np.zeros(3)), readings[0])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"noise_std": -1.0}, "noise_std"),
+        ({"bandwidth_hz": 0.0}, "bandwidth_hz"),
+        ({"bandwidth_hz": 1e4}, "bandwidth_hz"),
+        ({"bias": (0.0, 0.0, 500.0)}, r"bias\[2\]"),
+    ],
+)
+def test_sensor_params_are_validated(kwargs, field):
+    with pytest.raises(ParameterError, match=field):
+        SensorParams(**kwargs)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        SensorParams().noise_std = 1.0
+
+
+@pytest.fixture
+def plant():
+    p = Plant(BUNDLED_PATH)
+    p.reset(HOME_Q)
+    return p
+
+
+def test_servo_holds_home_still(plant):
+    for _ in range(500):
+        plant.step(HOME_Q, np.zeros(7))
+    np.testing.assert_allclose(plant.q, HOME_Q, atol=1e-6)
+    assert plant.time == pytest.approx(0.5)
+
+
+def test_velocity_feedforward_removes_the_damping_lag(plant):
+    """A joint ramp at 0.2 rad/s: with qd_target the servo tracks it; without it the damping
+    kv qd alone would pull the joint kv/kp * qd = 0.02 rad behind."""
+    rate = 0.2
+    q = HOME_Q.copy()
+    qd = np.zeros(7)
+    qd[0] = rate
+    for _ in range(1000):
+        q = q + qd * DT
+        plant.step(q, qd)
+    assert abs(plant.q[0] - q[0]) < 2e-3
+    assert plant.qd[0] == pytest.approx(rate, rel=0.02)
+
+
+def test_person_force_acts_at_the_ee_point(plant):
+    """The generalised force of the applied wrench equals J_ee(q)^T f."""
+    m, d = plant.model, plant.data
+    f = np.array([10.0, -4.0, 6.0])
+    plant.set_person_force(f)
+    plant.step(HOME_Q, np.zeros(7))
+    # xfrc_applied was set for the configuration just integrated; recompute it there.
+    q_before = d.qpos.copy()
+    d.qpos[:] = q_before - d.qvel * DT
+    mujoco.mj_forward(m, d)
+    jacp = np.zeros((3, m.nv))
+    mujoco.mj_jacSite(m, d, jacp, None, m.site("ee").id)
+    body = m.site_bodyid[m.site("ee").id]
+    jbp, jbr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    mujoco.mj_jacBodyCom(m, d, jbp, jbr, body)
+    wrench = d.xfrc_applied[body]
+    np.testing.assert_allclose(jbp.T @ wrench[:3] + jbr.T @ wrench[3:], jacp.T @ f, atol=1e-6)
+
+
+def test_a_steady_push_deflects_the_ee_along_the_force(plant):
+    m, d = plant.model, plant.data
+    site = m.site("ee").id
+    mujoco.mj_forward(m, d)
+    start = d.site_xpos[site].copy()
+    plant.set_person_force(np.array([0.0, 40.0, 0.0]))
+    for _ in range(500):
+        plant.step(HOME_Q, np.zeros(7))
+    mujoco.mj_forward(m, d)
+    shift = d.site_xpos[site] - start
+    assert shift[1] > 0 and abs(shift[1]) > 3 * max(abs(shift[0]), abs(shift[2]))
+    np.testing.assert_allclose(plant.measure_force(), [0.0, 40.0, 0.0])
