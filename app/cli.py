@@ -1,6 +1,7 @@
 """The `pbsc` command: one subcommand per module, each bringing its own arguments.
 
-Each module named in SUBCOMMANDS defines `add_arguments(parser)` and `run(args) -> int`.
+Each module named in SUBCOMMANDS defines `add_arguments(parser)` and `run(args) -> int`. Only
+the chosen subcommand's module is imported, so `pbsc replay` does not load Viser or MuJoCo.
 """
 
 from __future__ import annotations
@@ -18,18 +19,22 @@ SUBCOMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(
         prog="pbsc", description="Performance-based shared control on a simulated FR3."
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    modules = {}
+    chosen = next((arg for arg in argv if not arg.startswith("-")), None)
+    module = None
     for name, (module_name, help_text) in SUBCOMMANDS.items():
-        module = importlib.import_module(module_name)
-        sub = commands.add_parser(name, help=help_text, description=module.__doc__)
-        module.add_arguments(sub)
-        modules[name] = module
+        sub = commands.add_parser(name, help=help_text)
+        if name == chosen:
+            module = importlib.import_module(module_name)
+            sub.description = module.__doc__
+            sub.formatter_class = argparse.RawDescriptionHelpFormatter
+            module.add_arguments(sub)
     args = parser.parse_args(argv)
-    return modules[args.command].run(args)
+    return module.run(args)
 
 
 if __name__ == "__main__":

@@ -25,6 +25,14 @@ from robot.model import EE_SITE, JOINT_NAMES, ModelError
 from robot.sensor import ForceSensor, SensorParams
 
 
+def _index(addresses: list[int]) -> slice | np.ndarray:
+    """A slice where the addresses are consecutive (a view, ~10x cheaper than fancy indexing
+    in the 1 kHz loop), else an index array."""
+    if all(b == a + 1 for a, b in zip(addresses, addresses[1:], strict=False)):
+        return slice(int(addresses[0]), int(addresses[-1]) + 1)
+    return np.array(addresses)
+
+
 class Plant:
     """One simulated FR3 with its servos, the person's force and the force sensor."""
 
@@ -42,8 +50,8 @@ class Plant:
         m.opt.timestep = DT
         self.data = mujoco.MjData(m)
         joints = [m.joint(name) for name in JOINT_NAMES]
-        self._qpos = np.array([j.qposadr[0] for j in joints])
-        self._dof = np.array([j.dofadr[0] for j in joints])
+        self._qpos = _index([j.qposadr[0] for j in joints])
+        self._dof = _index([j.dofadr[0] for j in joints])
         actuators = []
         for j in joints:
             found = np.flatnonzero(
@@ -52,7 +60,7 @@ class Plant:
             if len(found) != 1:
                 raise ModelError(f"{model_path}: joint {j.name} needs exactly one actuator")
             actuators.append(found[0])
-        self._act = np.array(actuators)
+        self._act = _index(actuators)
         self.kp = m.actuator_gainprm[self._act, 0].copy()
         """Servo position gains (N m/rad), from the actuators."""
         self.kv = -m.actuator_biasprm[self._act, 2].copy()
@@ -89,20 +97,29 @@ class Plant:
         m, d = self.model, self.data
         d.ctrl[self._act] = q_target + self._lead * qd_target
         mujoco.mj_step1(m, d)
-        lever = d.site_xpos[self._site] - d.xipos[self._body]
-        d.xfrc_applied[self._body, :3] = self.person_force
-        d.xfrc_applied[self._body, 3:] = np.cross(lever, self.person_force)
+        # force at the site: torque about the body's COM is lever x f (floats: np.cross on
+        # 3-vectors costs more than the whole mj_step)
+        fx, fy, fz = self.person_force.tolist()
+        lx, ly, lz = (d.site_xpos[self._site] - d.xipos[self._body]).tolist()
+        d.xfrc_applied[self._body] = (
+            fx,
+            fy,
+            fz,
+            ly * fz - lz * fy,
+            lz * fx - lx * fz,
+            lx * fy - ly * fx,
+        )
         mujoco.mj_step2(m, d)
 
     @property
     def q(self) -> np.ndarray:
         """Measured joint positions (rad, (7,), a copy)."""
-        return self.data.qpos[self._qpos]
+        return self.data.qpos[self._qpos].copy()
 
     @property
     def qd(self) -> np.ndarray:
         """Measured joint velocities (rad/s, (7,), a copy)."""
-        return self.data.qvel[self._dof]
+        return self.data.qvel[self._dof].copy()
 
     @property
     def time(self) -> float:
