@@ -1,0 +1,202 @@
+"""Populations of simulated volunteers: the JSON file, and a seeded draw mixing skill levels.
+
+File (UTF-8 JSON), documented field by field in docs/study.md:
+
+    {"volunteers": [
+        {"id": "V01", "seed": 11, "skill": "average",
+         "hands": {"dominant": {"delay": 0.12, ...}, "non-dominant": {...}}},
+        ...]}
+
+`id` (non-empty string, unique), `seed` (integer >= 0), `hands` with both "dominant" and
+"non-dominant", each a mapping of `HandParams` fields (missing fields take their default);
+`skill` is an optional free label. Any other key is refused.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from app.volunteer import HANDS, HandParams, non_dominant
+from controller.params import ParameterError
+
+SKILLS = ("skilled", "average", "unsteady")
+"""Skill levels of the seeded draw; each with its share of the population and parameter ranges."""
+
+_SHARES = (0.3, 0.4, 0.3)
+# Per level: uniform (low, high) per HandParams field of the dominant hand; radial_bias is
+# Gaussian (mean, std). Ranges are those of healthy adults tracing a 5 cm circle through a robot:
+# speeds 5-12 cm/s, visual delays 100-200 ms, aiming errors of 3-17 degrees.
+_LEVELS: dict[str, dict[str, tuple[float, float]]] = {
+    "skilled": {
+        "preferred_speed": (0.07, 0.12), "speed_noise": (0.08, 0.15), "delay": (0.10, 0.13),
+        "aim_noise": (0.06, 0.10), "correction": (0.7, 0.9), "tremor": (0.2, 0.3),
+        "effort": (60.0, 90.0), "surge_gain": (0.4, 0.6), "let_go": (0.2, 0.4),
+        "radial_bias": (0.0, 0.03),
+    },
+    "average": {
+        "preferred_speed": (0.06, 0.10), "speed_noise": (0.12, 0.20), "delay": (0.12, 0.16),
+        "aim_noise": (0.10, 0.18), "correction": (0.5, 0.7), "tremor": (0.3, 0.5),
+        "effort": (45.0, 80.0), "surge_gain": (0.5, 0.8), "let_go": (0.3, 0.5),
+        "radial_bias": (-0.03, 0.05),
+    },
+    "unsteady": {
+        "preferred_speed": (0.05, 0.08), "speed_noise": (0.20, 0.30), "delay": (0.15, 0.20),
+        "aim_noise": (0.18, 0.30), "correction": (0.3, 0.5), "tremor": (0.5, 0.9),
+        "effort": (30.0, 60.0), "surge_gain": (0.8, 1.2), "let_go": (0.5, 0.7),
+        "radial_bias": (-0.05, 0.08),
+    },
+}  # fmt: skip
+_ASYMMETRY = (0.2, 1.5)
+"""Range of the dominant/non-dominant asymmetry (see `app.volunteer.non_dominant`)."""
+
+
+class PopulationError(ValueError):
+    """A population file is unreadable or malformed; the message names the file and the key."""
+
+
+@dataclass(frozen=True, slots=True)
+class VolunteerSpec:
+    """One simulated volunteer: id, seed and the parameters of each hand."""
+
+    id: str
+    seed: int
+    hands: dict[str, HandParams]
+    """Parameters by hand name ("dominant", "non-dominant")."""
+    skill: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "seed": self.seed,
+            "skill": self.skill,
+            "hands": {hand: self.hands[hand].as_dict() for hand in HANDS},
+        }
+
+
+def draw_population(n: int, seed: int) -> list[VolunteerSpec]:
+    """`n` volunteers V01.. drawn from a seeded mix of skill levels (shares 30/40/30 %)."""
+    if not (isinstance(n, int) and 1 <= n <= 1000):
+        raise ParameterError(f"volunteers = {n!r} is out of range [1, 1000]")
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x9E3779B9]))
+    out = []
+    for i in range(n):
+        skill = SKILLS[int(rng.choice(len(SKILLS), p=_SHARES))]
+        values = {}
+        for name, (low, high) in _LEVELS[skill].items():
+            if name == "radial_bias":
+                mean, std = low, high
+                values[name] = float(np.clip(rng.normal(mean, std), -0.3, 0.3))
+            else:
+                values[name] = float(rng.uniform(low, high))
+        dominant = HandParams(**values)
+        asymmetry = float(rng.uniform(*_ASYMMETRY))
+        out.append(
+            VolunteerSpec(
+                id=f"V{i + 1:02d}",
+                seed=int(rng.integers(0, 2**31)),
+                hands={"dominant": dominant, "non-dominant": non_dominant(dominant, asymmetry)},
+                skill=skill,
+            )
+        )
+    return out
+
+
+def save_population(volunteers: list[VolunteerSpec], file: str | pathlib.Path) -> None:
+    """Write `volunteers` as a population file."""
+    data = {"volunteers": [v.as_dict() for v in volunteers]}
+    pathlib.Path(file).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+
+
+def load_population(file: str | pathlib.Path) -> list[VolunteerSpec]:
+    """Read a population file; any problem raises `PopulationError` naming the file and key."""
+    try:
+        data = json.loads(pathlib.Path(file).read_text(encoding="utf-8"))
+    except OSError as e:
+        raise PopulationError(f"{file}: cannot read: {e.strerror or e}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise PopulationError(f"{file}: not valid JSON: {e}") from None
+    try:
+        return _parse(data)
+    except _KeyProblem as e:
+        raise PopulationError(f"{file}: key {e.key}: {e.problem}") from None
+
+
+class _KeyProblem(Exception):
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(key, problem)
+        self.key, self.problem = key, problem
+
+
+def _parse(data: Any) -> list[VolunteerSpec]:
+    if not isinstance(data, dict):
+        raise _KeyProblem("(top level)", "must be an object with key 'volunteers'")
+    for key in data:
+        if key != "volunteers":
+            raise _KeyProblem(key, "unknown key (expected only 'volunteers')")
+    if "volunteers" not in data:
+        raise _KeyProblem("volunteers", "missing")
+    entries = data["volunteers"]
+    if not isinstance(entries, list) or not entries:
+        raise _KeyProblem("volunteers", "must be a non-empty list")
+    out: list[VolunteerSpec] = []
+    seen: set[str] = set()
+    for i, entry in enumerate(entries):
+        where = f"volunteers[{i}]"
+        if not isinstance(entry, dict):
+            raise _KeyProblem(where, "must be an object")
+        for key in entry:
+            if key not in ("id", "seed", "skill", "hands"):
+                raise _KeyProblem(f"{where}.{key}", "unknown key")
+        for key in ("id", "seed", "hands"):
+            if key not in entry:
+                raise _KeyProblem(f"{where}.{key}", "missing")
+        vid = entry["id"]
+        if not isinstance(vid, str) or not vid.strip():
+            raise _KeyProblem(f"{where}.id", f"must be a non-empty string, got {vid!r}")
+        if vid in seen:
+            raise _KeyProblem(f"{where}.id", f"duplicate id {vid!r}")
+        seen.add(vid)
+        seed = entry["seed"]
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+            raise _KeyProblem(f"{where}.seed", f"must be an integer >= 0, got {seed!r}")
+        skill = entry.get("skill", "")
+        if not isinstance(skill, str):
+            raise _KeyProblem(f"{where}.skill", f"must be a string, got {skill!r}")
+        out.append(VolunteerSpec(vid, seed, _parse_hands(entry["hands"], f"{where}.hands"), skill))
+    return out
+
+
+def _parse_hands(hands: Any, where: str) -> dict[str, HandParams]:
+    if not isinstance(hands, dict):
+        raise _KeyProblem(where, "must be an object with 'dominant' and 'non-dominant'")
+    for key in hands:
+        if key not in HANDS:
+            raise _KeyProblem(f"{where}.{key}", "unknown hand (expected dominant, non-dominant)")
+    parsed = {}
+    for hand in HANDS:
+        if hand not in hands:
+            raise _KeyProblem(f"{where}.{hand}", "missing")
+        values = hands[hand]
+        if not isinstance(values, dict):
+            raise _KeyProblem(f"{where}.{hand}", "must be an object of hand parameters")
+        known = HandParams.__dataclass_fields__
+        for name, value in values.items():
+            if name not in known:
+                raise _KeyProblem(f"{where}.{hand}.{name}", "unknown hand parameter")
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise _KeyProblem(f"{where}.{hand}.{name}", f"must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise _KeyProblem(f"{where}.{hand}.{name}", f"must be finite, got {value!r}")
+        try:
+            parsed[hand] = HandParams.from_dict(values)
+        except ParameterError as e:
+            name = str(e).split(" ", 1)[0]
+            key = f"{where}.{hand}.{name}" if name in known else f"{where}.{hand}"
+            raise _KeyProblem(key, str(e)) from None
+    return parsed

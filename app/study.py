@@ -1,0 +1,447 @@
+"""The paper's user study (Sec. 3) with simulated volunteers, headless, and its report.
+
+    pbsc study [--population FILE | --volunteers N] [--seed S] [--jobs N] [--dask ADDRESS] --out DIR
+    pbsc study --db FILE --out DIR
+
+Each volunteer traces the study's circle with each hand (dominant, non-dominant) in each mode
+(standalone, shared, impedance): 4 loops, the first discarded, on the bundled FR3 at 1 kHz through
+`app.station.Station`. A trial ends after its loops or at the time cap (60 s simulated), then it
+is incomplete: reported, and left out of the statistics. Every trial is seeded from
+(seed, volunteer seed, hand, mode), so its result is the same however the trials are run
+(serially, `--jobs N` joblib processes, or `--dask ADDRESS` on a Dask cluster).
+
+With `--db`, the same report is made from the trials the live app recorded in its SQLite file,
+grouped by volunteer id, hand and mode (metrics recomputed from the samples).
+See docs/study.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sqlite3
+import sys
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.population import PopulationError, VolunteerSpec, draw_population, load_population
+from app.station import FACTOR_COLUMNS, SAMPLE_COLUMNS, SAMPLE_SCALARS, Station
+from app.volunteer import HANDS, HandParams, Volunteer
+from controller import LawParams, path_from_dict
+from controller.metrics import MetricParams, Trace, TrialMetrics, loop_boundaries, trial_metrics
+from controller.params import MODES, ParameterError
+from controller.paths import Path
+from controller.vec import EPS
+
+DECIMATION = 10
+"""Every 10th sample (100 Hz) is kept for the figures; metrics use every sample."""
+PER_SAMPLE = ("t", "x", "y", "force", "eta_exec", "disagreement", "analysed")
+"""Decimated per-sample series a `TrialRecord` keeps: t (s), EE x and y (m), |f| (N), eta_exec,
+disagreement 100 angle(v_h, v_s) / pi (%, NaN where either is zero), analysed (1 in the loops
+that count, 0 in the discarded one)."""
+
+_COLUMN = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
+
+
+def _vector(name: str) -> slice:
+    start = _COLUMN[f"{name}x"]
+    return slice(start, start + 3)
+
+
+@dataclass(frozen=True, slots=True)
+class TrialSpec:
+    """One trial to run: who, which hand, which mode, how long, and its seed."""
+
+    volunteer: str
+    hand: str
+    mode: str
+    hand_params: HandParams
+    seed: int
+    loops: int = 4
+    discard: int = 1
+    time_cap: float = 60.0
+    """Simulated seconds after which the trial stops, incomplete."""
+
+
+@dataclass(frozen=True, slots=True)
+class TrialRecord:
+    """A finished trial: its metrics, status and decimated per-sample series."""
+
+    volunteer: str
+    hand: str
+    mode: str
+    status: str
+    """'complete', 'time cap' (loops not done in time), 'safety: <reflex message>', or, from a
+    database, the recorded status when the trial was not completed."""
+    metrics: TrialMetrics
+    path: dict
+    """The path's JSON form (`controller.path_from_dict`)."""
+    samples: dict[str, np.ndarray]
+    """Decimated series, keys PER_SAMPLE."""
+    duration: float
+    """Simulated (or recorded) time of the whole trial, s."""
+
+    @property
+    def complete(self) -> bool:
+        return self.metrics.complete and self.status == "complete"
+
+
+def trial_seed(seed: int, volunteer_seed: int, hand: str, mode: str) -> int:
+    """The seed of one trial, from the study's seed, the volunteer's, the hand and the mode."""
+    entropy = [int(seed), int(volunteer_seed), HANDS.index(hand), MODES.index(mode)]
+    return int(np.random.SeedSequence(entropy).generate_state(1, dtype=np.uint64)[0] >> 1)
+
+
+def study_specs(
+    volunteers: list[VolunteerSpec],
+    seed: int,
+    loops: int = 4,
+    time_cap: float = 60.0,
+) -> list[TrialSpec]:
+    """The protocol: each volunteer x hand x mode, one trial each."""
+    return [
+        TrialSpec(v.id, hand, mode, v.hands[hand], trial_seed(seed, v.seed, hand, mode),
+                  loops=loops, time_cap=time_cap)
+        for v in volunteers
+        for hand in HANDS
+        for mode in MODES
+    ]  # fmt: skip
+
+
+_ROBOT = None
+
+
+def _process_robot():
+    """One Robot per process, reset for every trial (loading the model costs ~0.4 s)."""
+    global _ROBOT
+    if _ROBOT is None:
+        from robot.robot import Robot
+
+        _ROBOT = Robot()
+    return _ROBOT
+
+
+def run_trial(spec: TrialSpec) -> TrialRecord:
+    """Run one trial closed loop and compute its record (metrics and decimated series)."""
+    rows, status, station = simulate(spec)
+    params = MetricParams(loops=spec.loops, discard=spec.discard,
+                          input_threshold=station.params.input_threshold)  # fmt: skip
+    return record_from_rows(
+        spec.volunteer, spec.hand, spec.mode, status, rows, station.path, params
+    )
+
+
+def simulate(spec: TrialSpec) -> tuple[np.ndarray, str, Station]:
+    """One trial closed loop: the volunteer's force -> Station (robot + law) at 1 kHz, until its
+    loops are done, the time cap, or a safety reflex. Returns the recorded rows
+    (N, len(SAMPLE_COLUMNS)), the status and the station (its path and parameters)."""
+    station = Station(_process_robot(), spec.mode)
+    station.reset()
+    volunteer = Volunteer(spec.hand_params, station.path, spec.seed, station.params.dt)
+    n_max = round(spec.time_cap / station.params.dt)
+    rows = np.zeros((n_max, len(SAMPLE_COLUMNS)))
+    x_, handle_, f_, fp_ = _vector("x"), _vector("handle"), _vector("f"), _vector("f_person")
+    vh_, vr_, vs_ = _vector("v_h"), _vector("v_r"), _vector("v_s")
+    xd_, ff_ = _vector("x_d"), _vector("f_field")
+    first_scalar = _COLUMN[SAMPLE_SCALARS[0]]
+    scalars_ = slice(first_scalar, first_scalar + len(SAMPLE_SCALARS))
+    first_factor = _COLUMN[FACTOR_COLUMNS[0]]
+    factors_ = slice(first_factor, first_factor + len(FACTOR_COLUMNS))
+    safe_ = _COLUMN["safety_ok"]
+    target = spec.loops + 1e-3
+    progress, s_prev, status, n = 0.0, 0.0, "time cap", n_max
+    # The hot loop: ~15 slice writes into the preallocated row, nothing else allocated here.
+    for k in range(n_max):
+        state = station.state
+        f = volunteer.force(station.t, state.x, state.xd)
+        c = station.step(f)
+        state = station.state
+        row = rows[k]
+        row[0] = station.t
+        row[x_] = state.x
+        row[handle_] = state.x
+        row[f_] = state.f
+        row[fp_] = f
+        row[vh_] = c.v_h
+        row[vr_] = c.v_r
+        row[vs_] = c.v_s
+        row[xd_] = c.x_d
+        row[ff_] = c.f_field
+        row[scalars_] = (c.s_near, c.eta_h, c.eta_r, c.eta_s, c.eta_exec)
+        row[factors_] = c.factors_h + c.factors_r + c.factors_s + c.factors_exec
+        row[safe_] = state.safety_ok
+        step = c.s_near - s_prev
+        progress += step - round(step)
+        s_prev = c.s_near
+        if not state.safety_ok:
+            status, n = f"safety: {state.safety_message}", k + 1
+            break
+        if progress >= target:
+            status, n = "complete", k + 1
+            break
+    return rows[:n], status, station
+
+
+def trace_from_rows(rows: np.ndarray) -> Trace:
+    """A `Trace` from recorded rows (N, len(SAMPLE_COLUMNS)) in SAMPLE_COLUMNS order."""
+    return Trace(
+        t=rows[:, 0],
+        x=rows[:, _vector("x")],
+        f=rows[:, _vector("f")],
+        v_h=rows[:, _vector("v_h")],
+        v_s=rows[:, _vector("v_s")],
+        eta_h=rows[:, _COLUMN["eta_h"]],
+        eta_r=rows[:, _COLUMN["eta_r"]],
+        eta_s=rows[:, _COLUMN["eta_s"]],
+        eta_exec=rows[:, _COLUMN["eta_exec"]],
+        factors={name: rows[:, _COLUMN[name]] for name in FACTOR_COLUMNS},
+    )
+
+
+def record_from_rows(
+    volunteer: str,
+    hand: str,
+    mode: str,
+    status: str,
+    rows: np.ndarray,
+    path: Path,
+    params: MetricParams,
+) -> TrialRecord:
+    """Metrics of recorded rows, and the decimated series the report plots."""
+    trace = trace_from_rows(rows)
+    metrics = trial_metrics(trace, path, params)
+    analysed = np.zeros(len(rows))
+    marks = [0, *loop_boundaries(path.progress(trace.x), params.loops)][params.discard :]
+    if len(marks) >= 2:
+        analysed[marks[0] : marks[-1]] = 1.0
+    v_h, v_s = trace.v_h[::DECIMATION], trace.v_s[::DECIMATION]
+    both = (np.linalg.norm(v_h, axis=1) > EPS) & (np.linalg.norm(v_s, axis=1) > EPS)
+    angle = np.arctan2(np.linalg.norm(np.cross(v_h, v_s), axis=1), np.einsum("ij,ij->i", v_h, v_s))
+    samples = {
+        "t": trace.t[::DECIMATION].copy(),
+        "x": trace.x[::DECIMATION, 0].copy(),
+        "y": trace.x[::DECIMATION, 1].copy(),
+        "force": np.linalg.norm(trace.f[::DECIMATION], axis=1),
+        "eta_exec": trace.eta_exec[::DECIMATION].copy(),
+        "disagreement": np.where(both, 100.0 * angle / math.pi, np.nan),
+        "analysed": analysed[::DECIMATION],
+    }
+    duration = float(trace.t[-1] - trace.t[0]) if len(rows) else 0.0
+    return TrialRecord(volunteer, hand, mode, status, metrics, path.as_dict(), samples, duration)
+
+
+def _indexed(i: int, spec: TrialSpec) -> tuple[int, TrialRecord]:
+    return i, run_trial(spec)
+
+
+def run_trials(
+    specs: list[TrialSpec],
+    jobs: int = 1,
+    dask_address: str | None = None,
+    progress: bool = True,
+) -> list[TrialRecord]:
+    """Run `specs` serially, on `jobs` joblib processes, or on the Dask scheduler at
+    `dask_address`; records come back in the order of `specs` whichever way they ran."""
+    from tqdm import tqdm
+
+    records: list[TrialRecord | None] = [None] * len(specs)
+    with tqdm(total=len(specs), unit="trial", disable=not progress, desc="trials") as bar:
+        for i, record in _results(specs, jobs, dask_address):
+            records[i] = record
+            bar.update()
+    return records  # type: ignore[return-value]
+
+
+def _results(
+    specs: list[TrialSpec], jobs: int, dask_address: str | None
+) -> Iterable[tuple[int, TrialRecord]]:
+    if dask_address:
+        from dask.distributed import Client, as_completed
+
+        with Client(dask_address) as client:
+            futures = client.map(_indexed, range(len(specs)), specs, pure=False)
+            for future in as_completed(futures):
+                yield future.result()
+    elif jobs == 1:
+        for i, spec in enumerate(specs):
+            yield i, run_trial(spec)
+    else:
+        from joblib import Parallel, delayed
+
+        parallel = Parallel(n_jobs=jobs, return_as="generator_unordered")
+        yield from parallel(delayed(_indexed)(i, spec) for i, spec in enumerate(specs))
+
+
+class DatabaseError(ValueError):
+    """The live app's SQLite file cannot be read as expected; the message names file and table."""
+
+
+def load_db(file: str | pathlib.Path) -> tuple[list[TrialRecord], list[str]]:
+    """One record per (volunteer id, hand, mode) group of the live app's SQLite file, and the
+    list of what is missing or unusable.
+
+    A group's record is its last trial (highest id) whose status is 'completed' and whose
+    recomputed metrics have all their loops; groups without one are named in the list, as are
+    volunteers' (hand, mode) cells that were never recorded.
+    """
+    file = pathlib.Path(file)
+    if not file.is_file():
+        raise DatabaseError(f"{file}: no such file")
+    try:
+        con = sqlite3.connect(f"file:{file}?mode=ro", uri=True)
+        try:
+            return _read_db(con, file)
+        finally:
+            con.close()
+    except sqlite3.Error as e:
+        raise DatabaseError(f"{file}: {e}") from None
+
+
+def _read_db(con: sqlite3.Connection, file: pathlib.Path) -> tuple[list[TrialRecord], list[str]]:
+    trials = con.execute(
+        "SELECT id, volunteer_id, hand, mode, status, params_json, path_json "
+        "FROM trials ORDER BY id"
+    ).fetchall()
+    columns = ", ".join(f'"{name}"' for name in SAMPLE_COLUMNS)
+    problems: list[str] = []
+    chosen: dict[tuple[str, str, str], TrialRecord] = {}
+    tried: dict[tuple[str, str, str], list[str]] = {}
+    volunteers: list[str] = []
+    for trial_id, vid, hand, mode, status, params_json, path_json in trials:
+        label = f"trial #{trial_id} ({vid}, {hand}, {mode})"
+        if vid not in volunteers:
+            volunteers.append(vid)
+        if hand not in HANDS or mode not in MODES:
+            problems.append(f"{label}: unknown hand or mode, left out")
+            continue
+        key = (vid, hand, mode)
+        try:
+            path = path_from_dict(json.loads(path_json))
+            law = LawParams.from_dict(json.loads(params_json or "{}"))
+        except (TypeError, ValueError) as e:
+            tried.setdefault(key, []).append(f"#{trial_id} unreadable ({e})")
+            continue
+        rows = np.array(
+            con.execute(
+                f"SELECT {columns} FROM samples WHERE trial_id = ? ORDER BY k", (trial_id,)
+            ).fetchall(),
+            dtype=float,
+        )
+        if len(rows) < 2:
+            tried.setdefault(key, []).append(f"#{trial_id} {status} without samples")
+            continue
+        params = MetricParams(input_threshold=law.input_threshold)
+        record_status = "complete" if status == "completed" else status
+        record = record_from_rows(vid, hand, mode, record_status, rows, path, params)
+        if record.complete:
+            chosen[key] = record
+        else:
+            loops = record.metrics.loops_completed
+            tried.setdefault(key, []).append(f"#{trial_id} {status}, {loops} of 4 loops")
+    for vid in volunteers:
+        for hand in HANDS:
+            for mode in MODES:
+                key = (vid, hand, mode)
+                if key in chosen:
+                    continue
+                if key in tried:
+                    problems.append(
+                        f"{vid} {hand} {mode}: no completed trial ({'; '.join(tried[key])})"
+                    )
+                else:
+                    problems.append(f"{vid} {hand} {mode}: not recorded")
+    if not trials:
+        problems.append(f"{file}: no trials recorded")
+    return list(chosen.values()), problems
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--population", metavar="FILE", help="population JSON (docs/study.md)")
+    source.add_argument(
+        "--volunteers", type=int, default=10, metavar="N",
+        help="draw N volunteers of mixed skill (default 10)",
+    )  # fmt: skip
+    source.add_argument(
+        "--db", metavar="FILE", help="report on trials recorded by the live app (SQLite)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
+    parser.add_argument("--jobs", type=int, default=1, metavar="N", help="parallel processes")
+    parser.add_argument("--dask", metavar="ADDRESS", help="Dask scheduler to send trials to")
+    parser.add_argument(
+        "--loops", type=int, default=4, help="loops per trial, the first discarded (default 4)"
+    )
+    parser.add_argument(
+        "--time-cap", type=float, default=60.0, metavar="S",
+        help="simulated seconds after which a trial stops incomplete (default 60)",
+    )  # fmt: skip
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.report import write_report
+
+    out = pathlib.Path(args.out)
+    if args.db:
+        try:
+            records, problems = load_db(args.db)
+        except DatabaseError as e:
+            print(f"pbsc study: {e}", file=sys.stderr)
+            return 2
+        out.mkdir(parents=True, exist_ok=True)
+        write_report(records, out, source=f"trials recorded in {args.db}", problems=problems)
+        for problem in problems:
+            print(f"missing: {problem}")
+        print(f"report: {out / 'report.md'}")
+        return 0
+    try:
+        if args.jobs < 1:
+            raise ParameterError(f"jobs = {args.jobs!r} is out of range [1, 256]")
+        if not (2 <= args.loops <= 100):
+            raise ParameterError(f"loops = {args.loops!r} is out of range [2, 100]")
+        if not (1.0 <= args.time_cap <= 3600.0):
+            raise ParameterError(f"time-cap = {args.time_cap!r} is out of range [1, 3600]")
+        if args.population:
+            volunteers = load_population(args.population)
+        else:
+            volunteers = draw_population(args.volunteers, args.seed)
+    except (PopulationError, ParameterError) as e:
+        print(f"pbsc study: {e}", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "population.json").write_text(
+        json.dumps({"volunteers": [v.as_dict() for v in volunteers]}, indent=2) + "\n"
+    )
+    specs = study_specs(volunteers, args.seed, loops=args.loops, time_cap=args.time_cap)
+    start = time.perf_counter()
+    records = run_trials(specs, jobs=args.jobs, dask_address=args.dask)
+    wall = time.perf_counter() - start
+    rate = 60.0 * len(specs) / wall
+    simulated = sum(r.duration for r in records)
+    where = f"Dask at {args.dask}" if args.dask else f"{args.jobs} process(es)"
+    timing = (
+        f"{len(specs)} trials in {wall:.1f} s on {where}: {rate:.1f} trials/min, "
+        f"{simulated:.0f} s simulated ({simulated / wall:.1f}x real time)"
+    )
+    print(timing)
+    problems = [
+        f"{r.volunteer} {r.hand} {r.mode}: incomplete ({r.status}, "
+        f"{r.metrics.loops_completed} of {args.loops} loops)"
+        for r in records
+        if not r.complete
+    ]
+    source = (
+        f"{len(volunteers)} simulated volunteers "
+        f"({'from ' + args.population if args.population else f'drawn with seed {args.seed}'}), "
+        f"{args.loops} loops per trial, the first discarded; {timing}"
+    )
+    write_report(records, out, source=source, problems=problems, loops=args.loops)
+    for problem in problems:
+        print(f"incomplete: {problem}")
+    print(f"report: {out / 'report.md'}")
+    return 0

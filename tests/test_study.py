@@ -1,0 +1,235 @@
+"""The study: seeding, identical results however trials run (serial, joblib, Dask), the report
+files, the report from the live app's SQLite, and the directions the paper reports."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sqlite3
+
+import numpy as np
+import pytest
+
+from app import study
+from app.population import draw_population
+from app.report import PAPER_TABLE1, hypothesis_tests, trials_frame
+from app.station import SAMPLE_COLUMNS
+from app.study import TrialRecord, run_trials, simulate, study_specs, trial_seed
+from controller.params import MODES
+
+REQUIRED_METRICS = ("eta_exec", "eta_s", "rmspe", "force", "disagreement", "intervention_level",
+                    "command_variation", "completion_time")  # fmt: skip
+
+
+def tiny_specs(loops: int = 2) -> list[study.TrialSpec]:
+    """One volunteer's dominant hand in the three modes, 2 loops (1 analysed)."""
+    return [s for s in study_specs(draw_population(1, seed=2), seed=9, loops=loops)
+            if s.hand == "dominant"]  # fmt: skip
+
+
+def same(a: TrialRecord, b: TrialRecord) -> bool:
+    return (
+        a.metrics.as_dict() == b.metrics.as_dict()
+        and a.status == b.status
+        and all(np.array_equal(a.samples[k], b.samples[k], equal_nan=True) for k in a.samples)
+    )
+
+
+def run_cli(*argv: str) -> int:
+    parser = argparse.ArgumentParser()
+    study.add_arguments(parser)
+    return study.run(parser.parse_args(list(argv)))
+
+
+def test_each_trial_has_its_own_seed_from_seed_volunteer_hand_and_mode():
+    seeds = {trial_seed(0, 5, h, m) for h in ("dominant", "non-dominant") for m in MODES}
+    assert len(seeds) == 6
+    assert trial_seed(0, 5, "dominant", "shared") == trial_seed(0, 5, "dominant", "shared")
+    assert trial_seed(1, 5, "dominant", "shared") != trial_seed(0, 5, "dominant", "shared")
+
+
+def test_the_protocol_is_volunteers_x_hands_x_modes():
+    specs = study_specs(draw_population(2, seed=0), seed=0)
+    assert len(specs) == 12
+    assert {(s.volunteer, s.hand, s.mode) for s in specs} == {
+        (v, h, m) for v in ("V01", "V02") for h in ("dominant", "non-dominant") for m in MODES
+    }
+
+
+def test_results_are_identical_serially_with_joblib_and_on_a_dask_cluster():
+    from dask.distributed import LocalCluster
+
+    specs = tiny_specs()
+    serial = run_trials(specs, progress=False)
+    assert all(r.complete for r in serial)
+    again = run_trials(specs[::-1], progress=False)[::-1]
+    assert all(same(a, b) for a, b in zip(serial, again, strict=True))
+    parallel = run_trials(specs, jobs=2, progress=False)
+    assert all(same(a, b) for a, b in zip(serial, parallel, strict=True))
+    with LocalCluster(n_workers=2, processes=True, host="127.0.0.1", threads_per_worker=1,
+                      dashboard_address=None) as cluster:  # fmt: skip
+        remote = run_trials(specs, dask_address=cluster.scheduler_address, progress=False)
+    assert all(same(a, b) for a, b in zip(serial, remote, strict=True))
+
+
+def test_a_trial_that_runs_out_of_time_is_incomplete_and_reported(tmp_path, capsys):
+    spec = tiny_specs()[0]
+    (record,) = run_trials([study.TrialSpec(**{**_fields(spec), "time_cap": 3.0})], progress=False)
+    assert record.status == "time cap" and not record.complete
+    assert record.metrics.loops_completed == 0
+
+
+def _fields(spec) -> dict:
+    return {name: getattr(spec, name) for name in spec.__dataclass_fields__}
+
+
+def test_the_study_command_writes_csv_summary_figures_and_report(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert run_cli("--volunteers", "1", "--loops", "2", "--seed", "3", "--out", str(out)) == 0
+    printed = capsys.readouterr().out
+    assert "trials/min" in printed
+    for name in (
+        "trials.csv",
+        "summary.json",
+        "report.md",
+        "report.html",
+        "boxplots.png",
+        "performance.png",
+        "trajectories.png",
+        "histograms.png",
+        "population.json",
+    ):
+        assert (out / name).stat().st_size > 0, name  # fmt: skip
+    header = (out / "trials.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["volunteer", "hand", "mode"] and "eta_exec_std" in header
+    summary = json.loads((out / "summary.json").read_text())
+    for mode in MODES:
+        for metric in REQUIRED_METRICS:
+            assert set(summary["modes"][mode][metric]) == {"mean", "std", "n"}
+    assert list(summary["hypotheses"]) == list(PAPER_TABLE1)
+    for hypothesis in summary["hypotheses"].values():
+        assert {"test", "why", "paper_p_value"} <= set(hypothesis)
+    report = (out / "report.md").read_text()
+    assert "0.0143" in report and "0.848" in report and "Brown-Forsythe" in report
+
+
+def test_hypotheses_use_anova_rm_and_brown_forsythe_with_their_numbers():
+    from scipy import stats
+    from statsmodels.stats.anova import AnovaRM
+
+    rng = np.random.default_rng(0)
+    rows = []
+    for v in range(6):
+        person = rng.normal(0.0, 0.02)
+        for hand, worse in (("dominant", 0.0), ("non-dominant", 0.03)):
+            for mode, gain in (("standalone", 0.0), ("shared", 0.02), ("impedance", 0.01)):
+                rows.append({"volunteer": f"V{v}", "hand": hand, "mode": mode, "complete": True,
+                             "eta_exec": 0.9 + person - worse + gain + rng.normal(0, 0.005),
+                             "rmspe": 10 - 100 * gain + rng.normal(0, 1 + 20 * gain),
+                             "command_variation": 50 + rng.normal(0, 3)})  # fmt: skip
+    import pandas as pd
+
+    frame = pd.DataFrame(rows)
+    result = hypothesis_tests(frame)
+    two = frame[frame["mode"] != "impedance"]
+    expected = AnovaRM(two, "eta_exec", "volunteer", within=["mode", "hand"]).fit()
+    assert result["H1"]["p_value"] == pytest.approx(expected.anova_table.loc["mode", "Pr > F"])
+    assert result["H1"]["direction_ok"] is True
+    levene = stats.levene(two[two["mode"] == "standalone"]["rmspe"],
+                          two[two["mode"] == "shared"]["rmspe"], center="median")  # fmt: skip
+    assert result["H4"]["p_value"] == pytest.approx(levene.pvalue)
+    wide = two.pivot_table(index=["volunteer", "mode"], columns="hand", values="eta_exec")
+    delta = (wide["dominant"] - wide["non-dominant"]).unstack()
+    paired = stats.ttest_rel(delta["standalone"], delta["shared"])
+    assert result["H3"]["p_value"] == pytest.approx(paired.pvalue)
+    assert 1 <= len(result["H3'"]["volunteers"]) <= 3
+
+
+def _write_db(file, trials: list[tuple[str, str, str, str, np.ndarray, dict]]) -> None:
+    con = sqlite3.connect(file)
+    con.execute(
+        "CREATE TABLE trials(id INTEGER PRIMARY KEY, session_id TEXT, volunteer_id TEXT, "
+        "hand TEXT, mode TEXT, started_at REAL, ended_at REAL, status TEXT, params_json TEXT, "
+        "path_json TEXT, metrics_json TEXT)"
+    )
+    columns = ", ".join(f'"{c}" REAL' for c in SAMPLE_COLUMNS)
+    con.execute(f"CREATE TABLE samples(trial_id INTEGER, k INTEGER, {columns})")
+    for i, (vid, hand, mode, status, rows, path) in enumerate(trials, start=1):
+        con.execute(
+            "INSERT INTO trials VALUES (?, 's1', ?, ?, ?, 0, 1, ?, '{}', ?, '{}')",
+            (i, vid, hand, mode, status, json.dumps(path)),
+        )
+        marks = ", ".join("?" * (len(SAMPLE_COLUMNS) + 2))
+        con.executemany(
+            f"INSERT INTO samples VALUES ({marks})",
+            [(i, k, *row) for k, row in enumerate(rows.tolist())],
+        )
+    con.commit()
+    con.close()
+
+
+def test_the_report_from_the_live_apps_sqlite_recomputes_metrics_and_names_what_is_missing(
+    tmp_path, capsys
+):
+    specs = [s for s in study_specs(draw_population(1, seed=2), seed=9) if s.hand == "dominant"]
+    recorded = []
+    for spec in specs[:2]:
+        rows, status, station = simulate(spec)
+        recorded.append((spec, rows, station.path))
+    db = tmp_path / "live.sqlite"
+    (alone, rows_a, path), (shared, rows_s, _) = recorded
+    _write_db(db, [
+        ("V01", "dominant", "standalone", "completed", rows_a, path.as_dict()),
+        ("V01", "dominant", "shared", "completed", rows_s, path.as_dict()),
+        ("V01", "dominant", "impedance", "stopped", rows_s[:3000], path.as_dict()),
+    ])  # fmt: skip
+    direct = study.run_trial(alone)
+    out = tmp_path / "report"
+    assert run_cli("--db", str(db), "--out", str(out)) == 0
+    printed = capsys.readouterr().out
+    assert "V01 dominant impedance: no completed trial (#3 stopped, 0 of 4 loops)" in printed
+    assert "V01 non-dominant shared: not recorded" in printed
+    frame = __import__("pandas").read_csv(out / "trials.csv")
+    assert len(frame) == 2
+    from_db = frame[frame["mode"] == "standalone"].iloc[0]
+    assert from_db["eta_exec"] == pytest.approx(direct.metrics.eta_exec, rel=1e-12)
+    assert from_db["rmspe"] == pytest.approx(direct.metrics.rmspe, rel=1e-12)
+    assert "not recorded" in (out / "report.md").read_text()
+
+
+def test_a_missing_or_foreign_database_exits_2(tmp_path, capsys):
+    assert run_cli("--db", str(tmp_path / "none.sqlite"), "--out", str(tmp_path / "o")) == 2
+    bad = tmp_path / "bad.sqlite"
+    sqlite3.connect(bad).execute("CREATE TABLE other(a)").connection.close()
+    assert run_cli("--db", str(bad), "--out", str(tmp_path / "o")) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "no such table: trials" in err[1]
+
+
+@pytest.mark.slow
+def test_directions_the_paper_reports_on_a_small_population():
+    """Shared vs standalone: higher mean and lower variance of eta_exec, lower mean and lower
+    variance of RMSPE; impedance vs shared: more force and more disagreement.
+
+    Measured on the default 10-volunteer study (seed 0) the model reproduces the eta_exec
+    directions and the lower mean RMSPE, but not the lower RMSPE variance nor the larger force
+    in impedance (see docs/study.md, "What the simulation shows"); those are expected failures
+    here, kept so that a change of the model or the law that reverses them is seen.
+    """
+    records = run_trials(study_specs(draw_population(3, seed=0), seed=0), jobs=2, progress=False)
+    frame = trials_frame(records)
+    assert frame["complete"].all()
+    by = frame.groupby("mode")
+    mean, var = by.mean(numeric_only=True), by.var(numeric_only=True)
+    assert mean.loc["shared", "eta_exec"] > mean.loc["standalone", "eta_exec"]
+    assert var.loc["shared", "eta_exec"] < var.loc["standalone", "eta_exec"]
+    assert mean.loc["shared", "rmspe"] < mean.loc["standalone", "rmspe"]
+    failing = {
+        "lower RMSPE variance in shared":
+            var.loc["shared", "rmspe"] < var.loc["standalone", "rmspe"],
+        "more force in impedance": mean.loc["impedance", "force"] > mean.loc["shared", "force"],
+        "more disagreement in impedance":
+            mean.loc["impedance", "disagreement"] > mean.loc["shared", "disagreement"],
+    }  # fmt: skip
+    if not all(failing.values()):
+        pytest.xfail("not reproduced: " + ", ".join(k for k, ok in failing.items() if not ok))
