@@ -1,0 +1,354 @@
+"""Trials and their samples in SQLite (WAL), written by one recorder thread.
+
+Schema (read by the study's engineers; kept exactly):
+
+    trials(id INTEGER PRIMARY KEY, session_id TEXT, volunteer_id TEXT, hand TEXT, mode TEXT,
+           started_at REAL, ended_at REAL, status TEXT, params_json TEXT, path_json TEXT,
+           metrics_json TEXT)
+    samples(trial_id INTEGER, k INTEGER, <one REAL column per name in SAMPLE_COLUMNS>)
+
+started_at / ended_at are Unix times (s); status is 'running' | 'completed' | 'stopped' |
+'interrupted'; params_json is LawParams.as_dict(), path_json the path's JSON form, metrics_json
+controller.metrics.TrialMetrics.as_dict() with non-finite values as null. k counts the samples of
+a trial from 0; t (s) is the time since the trial's start.
+
+The loop threads only hand blocks of rows to `append` (a queue put); the recorder thread commits
+whatever it has at least every COMMIT_PERIOD, so a killed server loses at most that much plus
+one block. Trials left 'running' by a killed server are marked 'interrupted' on the next start,
+with everything recorded kept and their metrics computed. If the database cannot be opened or
+written (read-only folder, full disk), `ok` turns False with a `message`, rows are dropped
+instead of written, and nothing else changes: the live app keeps running.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import sqlite3
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import closing
+from pathlib import Path as FilePath
+from typing import Any
+
+import numpy as np
+
+from app.station import FACTOR_COLUMNS, SAMPLE_COLUMNS
+from controller import Path, path_from_dict
+from controller.metrics import Trace, trial_metrics
+
+COMMIT_PERIOD = 0.2
+"""Longest wall time (s) between two commits while rows are waiting."""
+
+_COLUMNS_SQL = ", ".join(f'"{name}" REAL' for name in SAMPLE_COLUMNS)
+SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS trials(
+    id INTEGER PRIMARY KEY, session_id TEXT, volunteer_id TEXT, hand TEXT, mode TEXT,
+    started_at REAL, ended_at REAL, status TEXT, params_json TEXT, path_json TEXT,
+    metrics_json TEXT);
+CREATE TABLE IF NOT EXISTS samples(trial_id INTEGER, k INTEGER, {_COLUMNS_SQL});
+CREATE INDEX IF NOT EXISTS samples_by_trial ON samples(trial_id, k);
+"""
+_INSERT_SAMPLE = f"INSERT INTO samples VALUES ({', '.join('?' * (2 + len(SAMPLE_COLUMNS)))})"
+_SELECT_SAMPLES = (
+    "SELECT "
+    + ", ".join(f'"{name}"' for name in SAMPLE_COLUMNS)
+    + " FROM samples WHERE trial_id = ? ORDER BY k"
+)
+TRIAL_FIELDS = (
+    "id", "session_id", "volunteer_id", "hand", "mode", "started_at", "ended_at", "status",
+    "params_json", "path_json", "metrics_json",
+)  # fmt: skip
+
+
+class RecordingUnavailable(RuntimeError):
+    """The database cannot be read (recording is off); the message says why."""
+
+
+def finite_or_none(value: Any) -> Any:
+    """`value` with every non-finite float (at any depth) replaced by None, for strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_or_none(v) for v in value]
+    return value
+
+
+def trace_from_samples(rows: np.ndarray) -> Trace:
+    """The metrics' Trace of recorded rows (N, len(SAMPLE_COLUMNS)) in SAMPLE_COLUMNS order."""
+    rows = np.asarray(rows, dtype=float).reshape(-1, len(SAMPLE_COLUMNS))
+    index = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
+
+    def vector(name: str) -> np.ndarray:
+        return rows[:, [index[f"{name}{axis}"] for axis in "xyz"]]
+
+    def column(name: str) -> np.ndarray:
+        return rows[:, index[name]]
+
+    return Trace(
+        t=column("t"), x=vector("x"), f=vector("f"), v_h=vector("v_h"), v_s=vector("v_s"),
+        eta_h=column("eta_h"), eta_r=column("eta_r"), eta_s=column("eta_s"),
+        eta_exec=column("eta_exec"),
+        factors={name: column(name) for name in FACTOR_COLUMNS},
+    )  # fmt: skip
+
+
+def metrics_of(rows: np.ndarray, path: Path) -> dict[str, Any] | None:
+    """trial_metrics of recorded rows on `path`, JSON-ready (non-finite as None); None for no
+    rows, or rows the metrics refuse (the recorder thread must not die of one trial)."""
+    if len(rows) == 0:
+        return None
+    try:
+        return finite_or_none(trial_metrics(trace_from_samples(rows), path).as_dict())
+    except ValueError:
+        return None
+
+
+class Recorder:
+    """The one writer of the database at `db_path` (None: recording off from the start)."""
+
+    def __init__(self, db_path: str | FilePath | None) -> None:
+        self.db_path = None if db_path is None else FilePath(db_path)
+        self.ok = False
+        self.message = "recording is off (no database)"
+        self._queue: queue.Queue = queue.Queue()
+        self._id_lock = threading.Lock()
+        self._next_id = 1
+        self._buffers: dict[int, list[np.ndarray]] = {}
+        self._counts: dict[int, int] = {}
+        self._db: sqlite3.Connection | None = None
+        if self.db_path is not None:
+            try:
+                self._open()
+            except (sqlite3.Error, OSError) as error:
+                self._fail(f"cannot open {self.db_path}", error)
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+
+    # Any thread ------------------------------------------------------------------------------
+
+    def begin_trial(
+        self,
+        session_id: str,
+        volunteer_id: str,
+        hand: str,
+        mode: str,
+        params: dict[str, Any],
+        path: dict[str, Any],
+    ) -> int:
+        """Allocate a trial id and queue its 'running' row (no waiting on the disk)."""
+        with self._id_lock:
+            trial_id = self._next_id
+            self._next_id += 1
+        values = (
+            trial_id, session_id, volunteer_id, hand, mode, time.time(), None, "running",
+            json.dumps(params), json.dumps(path), None,
+        )  # fmt: skip
+        self._queue.put(("begin", values))
+        return trial_id
+
+    def append(self, trial_id: int, rows: list[list[float]]) -> None:
+        """Queue rows of trial `trial_id`, in SAMPLE_COLUMNS order, in recording order."""
+        self._queue.put(("rows", trial_id, rows))
+
+    def end_trial(
+        self,
+        trial_id: int,
+        status: str,
+        path: Path,
+        on_metrics: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        """Queue the end of a trial: its metrics are computed from its rows (in the recorder
+        thread) and stored with `status`; `on_metrics` then receives them."""
+        self._queue.put(("end", trial_id, status, time.time(), path, on_metrics))
+
+    def flush(self, timeout: float = 5.0) -> bool:
+        """Wait until everything queued so far is written; False on timeout."""
+        done = threading.Event()
+        self._queue.put(("flush", done))
+        return done.wait(timeout)
+
+    def close(self) -> None:
+        """Write everything queued, then close the database; idempotent."""
+        if self._thread.is_alive():
+            self._queue.put(("close",))
+            self._thread.join(timeout=10.0)
+
+    def trials(self) -> list[dict[str, Any]]:
+        """Every trial's row (metadata; params, path and metrics decoded), newest first."""
+        with closing(self._reader()) as db:
+            rows = db.execute(f"SELECT {', '.join(TRIAL_FIELDS)} FROM trials ORDER BY id DESC")
+            return [_trial_dict(row) for row in rows]
+
+    def trial(self, trial_id: int) -> dict[str, Any] | None:
+        """One trial's row with its sample count, or None if there is no such trial."""
+        with closing(self._reader()) as db:
+            row = db.execute(
+                f"SELECT {', '.join(TRIAL_FIELDS)} FROM trials WHERE id = ?", (trial_id,)
+            ).fetchone()
+            if row is None:
+                return None
+            out = _trial_dict(row)
+            (out["samples"],) = db.execute(
+                "SELECT COUNT(*) FROM samples WHERE trial_id = ?", (trial_id,)
+            ).fetchone()
+            return out
+
+    def samples(self, trial_id: int) -> np.ndarray:
+        """A trial's rows (N, len(SAMPLE_COLUMNS)) in k order."""
+        with closing(self._reader()) as db:
+            return _read_samples(db, trial_id)
+
+    def samples_csv(self, trial_id: int, block: int = 2000) -> Iterator[str]:
+        """A trial's samples as CSV text (header SAMPLE_COLUMNS; floats exact, repr), read in
+        blocks of `block` rows; the database is opened now, so errors raise here."""
+        return _csv_blocks(self._reader(), trial_id, block)
+
+    # Recorder thread -------------------------------------------------------------------------
+
+    def _open(self) -> None:
+        self.db_path.parent.mkdir(parents=True, exist_ok=True)
+        db = sqlite3.connect(self.db_path, check_same_thread=False, isolation_level=None)
+        try:
+            db.execute("PRAGMA journal_mode=WAL")
+            db.execute("PRAGMA synchronous=NORMAL")
+            db.executescript(SCHEMA)
+            self._mark_interrupted(db)
+            (last,) = db.execute("SELECT COALESCE(MAX(id), 0) FROM trials").fetchone()
+        except sqlite3.Error:
+            db.close()
+            raise
+        self._next_id = last + 1
+        self._db = db
+        self.ok = True
+        self.message = f"recording to {self.db_path}"
+
+    def _mark_interrupted(self, db: sqlite3.Connection) -> None:
+        """Trials a killed server left 'running' become 'interrupted', with their metrics."""
+        running = db.execute(
+            "SELECT id, started_at, path_json FROM trials WHERE status = 'running'"
+        ).fetchall()
+        for trial_id, started_at, path_json in running:
+            rows = _read_samples(db, trial_id)
+            metrics = metrics_of(rows, path_from_dict(json.loads(path_json)))
+            ended_at = started_at + (float(rows[-1, 0]) if len(rows) else 0.0)
+            db.execute(
+                "UPDATE trials SET status = 'interrupted', ended_at = ?, metrics_json = ? "
+                "WHERE id = ?",
+                (ended_at, None if metrics is None else json.dumps(metrics), trial_id),
+            )
+
+    def _fail(self, what: str, error: Exception) -> None:
+        self.ok = False
+        self.message = f"not recording: {what}: {error}"
+        if self._db is not None:
+            try:
+                self._db.close()
+            except sqlite3.Error:
+                pass
+            self._db = None
+
+    def _run(self) -> None:
+        pending: list[tuple] = []
+        last_commit = time.monotonic()
+        while True:
+            try:
+                item = self._queue.get(timeout=COMMIT_PERIOD / 2)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                pending.append(item)
+            if item is None or item[0] in ("flush", "close", "end"):
+                due = True
+            else:
+                due = time.monotonic() - last_commit >= COMMIT_PERIOD
+            if due and pending:
+                self._write(pending)
+                pending = []
+                last_commit = time.monotonic()
+            if item is not None and item[0] == "close":
+                if self._db is not None:
+                    self._db.close()
+                    self._db = None
+                return
+
+    def _write(self, items: list[tuple]) -> None:
+        """Apply queued items in one transaction; then answer flushes and metrics callbacks."""
+        callbacks: list[tuple[Callable, dict]] = []
+        statements: list[tuple[str, Any]] = []
+        for item in items:
+            kind = item[0]
+            if kind == "begin":
+                trial_id = item[1][0]
+                self._buffers[trial_id], self._counts[trial_id] = [], 0
+                statements.append(("INSERT INTO trials VALUES (?,?,?,?,?,?,?,?,?,?,?)", item[1]))
+            elif kind == "rows":
+                _, trial_id, rows = item
+                k0 = self._counts.get(trial_id, 0)
+                self._counts[trial_id] = k0 + len(rows)
+                self._buffers.setdefault(trial_id, []).append(np.asarray(rows, dtype=float))
+                params = [(trial_id, k0 + i, *row) for i, row in enumerate(rows)]
+                statements.append((_INSERT_SAMPLE, params))
+            elif kind == "end":
+                _, trial_id, status, ended_at, path, on_metrics = item
+                blocks = self._buffers.pop(trial_id, [])
+                self._counts.pop(trial_id, None)
+                rows = np.concatenate(blocks) if blocks else np.empty((0, len(SAMPLE_COLUMNS)))
+                metrics = metrics_of(rows, path)
+                statements.append((
+                    "UPDATE trials SET status = ?, ended_at = ?, metrics_json = ? WHERE id = ?",
+                    (status, ended_at, None if metrics is None else json.dumps(metrics),
+                     trial_id),
+                ))  # fmt: skip
+                if on_metrics is not None:
+                    callbacks.append((on_metrics, metrics))
+        if self._db is not None:
+            try:
+                self._db.execute("BEGIN")
+                for sql, params in statements:
+                    if sql is _INSERT_SAMPLE:
+                        self._db.executemany(sql, params)
+                    else:
+                        self._db.execute(sql, params)
+                self._db.execute("COMMIT")
+            except sqlite3.Error as error:
+                self._fail(f"cannot write {self.db_path}", error)
+        for on_metrics, metrics in callbacks:
+            on_metrics(metrics)
+        for item in items:
+            if item[0] == "flush":
+                item[1].set()
+
+    def _reader(self) -> sqlite3.Connection:
+        """A fresh read connection (WAL lets it read while the recorder writes)."""
+        if not self.ok or self.db_path is None:
+            raise RecordingUnavailable(self.message)
+        try:
+            return sqlite3.connect(f"file:{self.db_path}?mode=ro", uri=True)
+        except sqlite3.Error as error:
+            raise RecordingUnavailable(f"cannot read {self.db_path}: {error}") from error
+
+
+def _csv_blocks(db: sqlite3.Connection, trial_id: int, block: int) -> Iterator[str]:
+    with closing(db):
+        yield ",".join(SAMPLE_COLUMNS) + "\n"
+        cursor = db.execute(_SELECT_SAMPLES, (trial_id,))
+        while rows := cursor.fetchmany(block):
+            yield "".join(",".join(map(repr, row)) + "\n" for row in rows)
+
+
+def _read_samples(db: sqlite3.Connection, trial_id: int) -> np.ndarray:
+    rows = db.execute(_SELECT_SAMPLES, (trial_id,)).fetchall()
+    return np.array(rows, dtype=float).reshape(-1, len(SAMPLE_COLUMNS))
+
+
+def _trial_dict(row: tuple) -> dict[str, Any]:
+    out = dict(zip(TRIAL_FIELDS, row, strict=True))
+    for name in ("params", "path", "metrics"):
+        text = out.pop(f"{name}_json")
+        out[name] = None if text is None else json.loads(text)
+    return out

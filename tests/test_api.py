@@ -1,0 +1,343 @@
+"""REST and WebSocket over a real uvicorn server on a free 127.0.0.1 port.
+
+Every endpoint, every bad-request case (each a 4xx naming the field, never a 500), the feedback
+WebSocket's rate and handle messages, and full trials driven by moving the handle around the
+circle in each mode, whose stored metrics equal controller.metrics recomputed from samples.csv.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import math
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import websockets
+
+from app.recording import finite_or_none
+from app.session import SNAPSHOT_KEYS
+from controller import path_from_dict
+from controller.metrics import Trace, trial_metrics
+
+CAP = 4
+
+
+def start_demo(data: Path) -> tuple[subprocess.Popen, str]:
+    """`pbsc demo --no-viewer` in a subprocess on a free port; (process, base URL) once it
+    answers."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "demo", "--no-viewer", "--api-port", str(port),
+         "--data", str(data), "--max-sessions", str(CAP)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.time() + 30
+    while time.time() < deadline and process.poll() is None:
+        try:
+            httpx.get(f"{base}/api/sessions", timeout=1)
+            return process, base
+        except httpx.TransportError:
+            time.sleep(0.1)
+    process.kill()
+    raise RuntimeError(f"the demo did not start: {process.communicate()[0]}")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """Base URL of a demo server (REST and feedback only) in its own process."""
+    process, base = start_demo(tmp_path_factory.mktemp("data"))
+    yield base
+    process.send_signal(signal.SIGINT)
+    output = process.communicate(timeout=20)[0]
+    assert process.returncode == 0, output
+
+
+@pytest.fixture
+def client(server):
+    with httpx.Client(base_url=server, timeout=10) as http:
+        yield http
+        for session in http.get("/api/sessions").json():
+            http.delete(f"/api/sessions/{session['id']}")
+
+
+def new_session(client, **body) -> str:
+    response = client.post("/api/sessions", json=body)
+    assert response.status_code == 201, response.text
+    return response.json()["id"]
+
+
+def test_session_endpoints(client):
+    sid = new_session(client, mode="standalone")
+    assert [s["id"] for s in client.get("/api/sessions").json()] == [sid]
+    state = client.get(f"/api/sessions/{sid}/state").json()
+    assert set(state) == set(SNAPSHOT_KEYS) and state["trail"] is None
+    assert state["mode"] == "standalone" and state["trial_status"] == "idle"
+    assert len(client.get(f"/api/sessions/{sid}/state?trail=true").json()["trail"]) >= 1
+
+    assert (
+        client.post(f"/api/sessions/{sid}/mode", json={"mode": "impedance"}).json()["mode"]
+        == "impedance"
+    )
+    params = client.post(f"/api/sessions/{sid}/params", json={"params": {"v_max": 0.1}})
+    assert params.json()["params"]["v_max"] == 0.1
+    names = {row["name"] for row in client.get("/api/params").json()}
+    assert {"v_max", "mass", "input_threshold"} <= names
+
+    x = np.array(state["x"])
+    target = (x + [0.0, -0.02, 0.0]).tolist()
+    moved = client.post(f"/api/sessions/{sid}/handle", json={"position": target}).json()
+    assert moved["handle"] == target and moved["handle_active"]
+    time.sleep(0.3)
+    after = client.get(f"/api/sessions/{sid}/state").json()
+    assert after["x"][1] < x[1] - 1e-3, "the spring pulled the EE toward the handle"
+    released = client.post(f"/api/sessions/{sid}/handle", json={"release": True}).json()
+    assert not released["handle_active"]
+
+    assert client.post(f"/api/sessions/{sid}/autopilot", json={"on": True}).json()["autopilot"]
+    assert not client.post(f"/api/sessions/{sid}/autopilot", json={"on": False}).json()["autopilot"]
+    assert client.post(f"/api/sessions/{sid}/recover").json()["safety_ok"]
+    reset = client.post(f"/api/sessions/{sid}/reset").json()
+    assert np.allclose(reset["x"], reset["path"]["center"] + np.array([0.05, 0, 0]), atol=1e-3)
+
+    started = client.post(
+        f"/api/sessions/{sid}/trial", json={"action": "start", "volunteer_id": "v7", "hand":
+                                            "non-dominant"},
+    ).json()  # fmt: skip
+    assert started["trial_status"] == "running" and started["hand"] == "non-dominant"
+    stopped = client.post(f"/api/sessions/{sid}/trial", json={"action": "stop"}).json()
+    assert stopped["trial_status"] == "stopped"
+    trial_id = stopped["trial_id"]
+    deadline = time.time() + 5
+    while (trial := client.get(f"/api/trials/{trial_id}").json())["status"] == "running":
+        assert time.time() < deadline
+        time.sleep(0.1)
+    assert trial["status"] == "stopped" and trial["volunteer_id"] == "v7"
+    assert trial["mode"] == "impedance" and trial["params"]["v_max"] == 0.1
+    assert trial_id in [t["id"] for t in client.get("/api/trials").json()]
+    csv = client.get(f"/api/trials/{trial_id}/samples.csv")
+    assert csv.headers["content-type"].startswith("text/csv")
+    assert len(csv.text.splitlines()) == trial["samples"] + 1
+
+    assert client.delete(f"/api/sessions/{sid}").status_code == 204
+    assert client.get(f"/api/sessions/{sid}/state").status_code == 404
+    assert client.get("/api/sessions").json() == []
+
+
+def test_server_full_then_free(client):
+    ids = [new_session(client) for _ in range(CAP)]
+    full = client.post("/api/sessions", json={})
+    assert full.status_code == 503 and "server full" in full.json()["detail"]
+    client.delete(f"/api/sessions/{ids[0]}")
+    new_session(client)
+
+
+BAD_BODIES = [
+    ("/api/sessions", {"mode": "fast"}, 422, "mode"),
+    ("/api/sessions", {"autopilot": "yes"}, 422, "autopilot"),
+    ("/api/sessions", {"params": {"mass": -1}}, 422, "mass"),
+    ("/api/sessions", {"params": {"bogus": 1}}, 422, "bogus"),
+    ("/api/sessions", {"params": {"mass": "heavy"}}, 422, "mass"),
+    ("/api/sessions", {"colour": "red"}, 422, "colour"),
+    ("{sid}/mode", {"mode": 3}, 422, "mode"),
+    ("{sid}/mode", {}, 422, "mode"),
+    ("{sid}/params", {"params": {"v_max": 5.0}}, 422, "v_max"),
+    ("{sid}/params", '{"params": {"v_max": NaN}}', 422, "v_max"),
+    ("{sid}/params", {"params": {"dt": 0.002}}, 422, "dt"),
+    ("{sid}/handle", {"position": [5.0, 0.0, 0.5]}, 422, "position"),
+    ("{sid}/handle", '{"position": [NaN, 0.0, 0.5]}', 422, "position"),
+    ("{sid}/handle", '{"position": [0.5, Infinity, 0.5]}', 422, "position"),
+    ("{sid}/handle", {"position": [0.5, 0.0]}, 422, "position"),
+    ("{sid}/handle", {"position": "here"}, 422, "position"),
+    ("{sid}/handle", {"position": [0.5, "a", 0.5]}, 422, "position"),
+    ("{sid}/handle", {}, 422, "position"),
+    ("{sid}/handle", {"position": [0.5, 0.0, 0.5], "release": True}, 422, "position"),
+    ("{sid}/handle", "{not json", 422, "body"),
+    ("{sid}/trial", {"action": "jump"}, 422, "action"),
+    ("{sid}/trial", {"action": "start", "hand": "left"}, 422, "hand"),
+    ("{sid}/trial", {"action": "start", "volunteer_id": ""}, 422, "volunteer_id"),
+    ("{sid}/trial", {"action": "start", "volunteer_id": 12}, 422, "volunteer_id"),
+    ("{sid}/trial", {"action": "stop"}, 409, "no trial is running"),
+    ("{sid}/autopilot", {"on": "maybe"}, 422, "on"),
+]
+
+
+@pytest.mark.parametrize(("path", "body", "status", "names"), BAD_BODIES)
+def test_bad_request_names_the_field(client, path, body, status, names):
+    sid = new_session(client)
+    url = path.replace("{sid}", f"/api/sessions/{sid}")
+    if isinstance(body, str):
+        response = client.post(url, content=body, headers={"content-type": "application/json"})
+    else:
+        response = client.post(url, json=body)
+    assert response.status_code == status, response.text
+    assert names in response.json()["detail"]
+
+
+def test_refused_during_a_trial(client):
+    sid = new_session(client)
+    client.post(f"/api/sessions/{sid}/trial", json={"action": "start"})
+    again = client.post(f"/api/sessions/{sid}/trial", json={"action": "start"})
+    assert again.status_code == 409 and "running" in again.json()["detail"]
+    mode = client.post(f"/api/sessions/{sid}/mode", json={"mode": "impedance"})
+    assert mode.status_code == 409 and "mode" in mode.json()["detail"]
+    params = client.post(f"/api/sessions/{sid}/params", json={"params": {"v_max": 0.1}})
+    assert params.status_code == 409 and "params" in params.json()["detail"]
+
+
+@pytest.mark.parametrize(
+    ("method", "path"),
+    [
+        ("GET", "/api/sessions/nope/state"),
+        ("POST", "/api/sessions/nope/recover"),
+        ("POST", "/api/sessions/nope/reset"),
+        ("DELETE", "/api/sessions/nope"),
+        ("GET", "/api/trials/999999"),
+        ("GET", "/api/trials/999999/samples.csv"),
+    ],
+)
+def test_unknown_ids_are_404(client, method, path):
+    response = client.request(method, path)
+    assert response.status_code == 404
+    assert "nope" in response.json()["detail"] or "999999" in response.json()["detail"]
+
+
+@pytest.mark.parametrize("path", ["/api/trials/abc", "/api/trials/0", "/api/trials/1.5"])
+def test_bad_trial_id_is_422(client, path):
+    response = client.get(path)
+    assert response.status_code == 422 and "trial_id" in response.json()["detail"]
+
+
+def test_openapi_documents_the_api(client):
+    spec = client.get("/openapi.json").json()
+    assert {"/api/sessions", "/api/sessions/{session_id}/handle", "/api/trials/{trial_id}"} <= set(
+        spec["paths"]
+    )
+    handle = spec["components"]["schemas"]["HandleBody"]["properties"]["position"]
+    assert "description" in handle
+
+
+def test_websocket_streams_and_moves_the_handle(client, server):
+    base = server
+    sid = new_session(client)
+    url = base.replace("http", "ws") + f"/ws/sessions/{sid}"
+
+    async def talk():
+        async with websockets.connect(url) as ws:
+            hello = json.loads(await ws.recv())
+            assert hello["type"] == "hello" and hello["path"]["radius"] == 0.05
+            start, states = time.perf_counter(), 0
+            while time.perf_counter() - start < 1.0:
+                message = json.loads(await ws.recv())
+                states += message["type"] == "state"
+            center = hello["path"]["center"]
+            await ws.send(json.dumps({"type": "handle", "x": center[0], "y": center[1] + 0.03}))
+            await ws.send('{"type": "handle", "x": NaN, "y": 0}')
+            while (message := json.loads(await ws.recv()))["type"] != "error":
+                pass
+            return states, center, message["message"]
+
+    states, center, error = asyncio.run(talk())
+    assert states >= 30, f"{states} state messages in 1 s"
+    assert error.startswith("x:")
+    # The page's socket closed: its handle was released; it was at the sent position before.
+    state = client.get(f"/api/sessions/{sid}/state").json()
+    assert not state["handle_active"]
+
+    async def unknown():
+        async with websockets.connect(base.replace("http", "ws") + "/ws/sessions/nope") as ws:
+            await ws.recv()
+            with pytest.raises(websockets.ConnectionClosed) as closed:
+                await ws.recv()
+            return closed.value.rcvd.code
+
+    assert asyncio.run(unknown()) == 4404
+
+
+def drive_around_circle(base: str, sid: str, lead: float = 0.03, timeout: float = 60.0) -> dict:
+    """Move the handle `lead` m ahead of the EE along the circle every ~20 ms until the trial
+    ends (as a person tracing it would); return the last state."""
+    with httpx.Client(base_url=base, timeout=10) as http:
+        state = http.get(f"/api/sessions/{sid}/state").json()
+        path = state["path"]
+        c, radius = np.array(path["center"]), path["radius"]
+        ahead = lead / radius
+        deadline = time.time() + timeout
+        while state["trial_status"] == "running" and time.time() < deadline:
+            x = np.array(state["x"])
+            theta = math.atan2(x[1] - c[1], x[0] - c[0]) - ahead  # clockwise: angle decreases
+            target = c + radius * np.array([math.cos(theta), math.sin(theta), 0.0])
+            state = http.post(
+                f"/api/sessions/{sid}/handle", json={"position": target.tolist()}
+            ).json()
+            time.sleep(0.02)
+        http.post(f"/api/sessions/{sid}/handle", json={"release": True})
+        return state
+
+
+def recomputed_metrics(csv_text: str, path: dict) -> dict:
+    """controller.metrics on the samples.csv columns, by header name."""
+    header = csv_text.split("\n", 1)[0].split(",")
+    data = np.loadtxt(io.StringIO(csv_text), delimiter=",", skiprows=1, ndmin=2)
+    col = {name: data[:, i] for i, name in enumerate(header)}
+
+    def vec(name):
+        return np.column_stack([col[f"{name}{axis}"] for axis in "xyz"])
+
+    factor_names = [n for n in header if n.split("_")[0] in ("h", "r", "s", "exec")]
+    factor_names = [n for n in factor_names if n.endswith(("smoothness", "directness"))]
+    trace = Trace(
+        t=col["t"], x=vec("x"), f=vec("f"), v_h=vec("v_h"), v_s=vec("v_s"), eta_h=col["eta_h"],
+        eta_r=col["eta_r"], eta_s=col["eta_s"], eta_exec=col["eta_exec"],
+        factors={name: col[name] for name in factor_names},
+    )  # fmt: skip
+    return finite_or_none(trial_metrics(trace, path_from_dict(path)).as_dict())
+
+
+@pytest.mark.slow
+def test_full_trials_in_every_mode(client, server):
+    """Three handle-driven trials (one per mode) and an autopilot one, concurrently."""
+    base = server
+    runs = {}
+    for mode in ("standalone", "shared", "impedance"):
+        sid = new_session(client, mode=mode)
+        client.post(f"/api/sessions/{sid}/trial", json={"action": "start", "volunteer_id": mode})
+        runs[mode] = sid
+    autopilot = new_session(client, mode="shared", autopilot=True)
+    client.post(f"/api/sessions/{autopilot}/trial", json={"action": "start"})
+    threads, last = [], {}
+    for mode, sid in runs.items():
+        thread = threading.Thread(
+            target=lambda m=mode, s=sid: last.__setitem__(m, drive_around_circle(base, s))
+        )
+        thread.start()
+        threads.append(thread)
+    for thread in threads:
+        thread.join()
+    runs["autopilot"] = autopilot
+    for mode, sid in runs.items():
+        deadline = time.time() + 30
+        while (state := client.get(f"/api/sessions/{sid}/state").json())["metrics"] is None:
+            assert time.time() < deadline, f"{mode}: {state['trial_status']}"
+            time.sleep(0.2)
+        assert state["trial_status"] == "completed" and state["loop_count"] == 4, mode
+        trial = client.get(f"/api/trials/{state['trial_id']}").json()
+        assert trial["status"] == "completed"
+        # Held real time over the trial (lenient: the test machine is shared).
+        assert 0.8 < state["trial_time"] / (trial["ended_at"] - trial["started_at"]) < 1.02
+        assert trial["metrics"]["complete"] and trial["metrics"]["loops_completed"] == 4
+        csv = client.get(f"/api/trials/{trial['id']}/samples.csv").text
+        assert trial["metrics"] == recomputed_metrics(csv, trial["path"]), mode
+        assert trial["metrics"] == state["metrics"]

@@ -1,0 +1,85 @@
+"""The feedback display in Debian's Chromium (Playwright): it receives live updates over its
+WebSocket, and a pointer drag on it moves the session's hand handle (read back through REST)."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import httpx
+import numpy as np
+import pytest
+import uvicorn
+
+from app.api import create_app
+from app.recording import Recorder
+from app.session import SessionManager
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+pytestmark = pytest.mark.browser
+
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--no-first-run",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """Base URL of the app on a free port, served by uvicorn in a thread."""
+    recorder = Recorder(tmp_path_factory.mktemp("data") / "pbsc.sqlite3")
+    manager = SessionManager(2, recorder)
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    uv = uvicorn.Server(uvicorn.Config(create_app(manager, recorder), log_level="warning"))
+    thread = threading.Thread(target=uv.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    while not uv.started:
+        time.sleep(0.02)
+    yield f"http://127.0.0.1:{sock.getsockname()[1]}"
+    manager.close_all()
+    uv.should_exit = True
+    thread.join(timeout=5)
+    recorder.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        yield browser
+        browser.close()
+
+
+def test_feedback_page_updates_and_a_drag_moves_the_handle(server, browser):
+    http = httpx.Client(base_url=server, timeout=10)
+    sid = http.post("/api/sessions", json={"mode": "standalone"}).json()["id"]
+    page = browser.new_page(viewport={"width": 800, "height": 600})
+    page.goto(f"{server}/feedback?session={sid}")
+    page.wait_for_function("Number(document.getElementById('updates').textContent) > 0")
+    start = int(page.text_content("#updates"))
+    time.sleep(1.0)
+    rate = int(page.text_content("#updates")) - start
+    assert rate >= 30, f"{rate} updates in 1 s"
+    assert page.text_content("#status") == "live"
+    x0 = [float(v) for v in page.get_attribute("#view", "data-x").split(",")]
+
+    center = http.get(f"/api/sessions/{sid}/state").json()["path"]["center"]
+    goal = (center[0] + 0.05, center[1] - 0.02)  # 2 cm clockwise of the EE's start
+    px, py = page.evaluate(f"toScreen({goal[0]}, {goal[1]})")
+    page.mouse.move(400, 300)
+    page.mouse.down()
+    page.mouse.move(px, py, steps=5)
+    time.sleep(0.3)
+    state = http.get(f"/api/sessions/{sid}/state").json()
+    assert state["handle_active"]
+    assert np.allclose(state["handle"][:2], goal, atol=0.001)
+    assert state["handle"][2] == pytest.approx(center[2])
+    page.wait_for_function(f"Number(document.getElementById('view').dataset.x.split(',')[1])"
+                           f" < {x0[1] - 0.005}")  # fmt: skip
+    page.mouse.up()
+    time.sleep(0.2)
+    assert not http.get(f"/api/sessions/{sid}/state").json()["handle_active"]
+    page.close()
+    http.close()

@@ -1,0 +1,205 @@
+"""SQLite recording: the exact schema, batches within 0.5 s, metrics of the stored samples,
+'interrupted' after a kill (a real SIGKILL of a demo server), and running on without a disk."""
+
+from __future__ import annotations
+
+import math
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from app.recording import Recorder, RecordingUnavailable, metrics_of
+from app.session import SessionManager
+from app.station import SAMPLE_COLUMNS
+from controller import Circle
+
+CIRCLE = Circle((0.5, 0.0, 0.5), 0.05)
+TRIALS_SCHEMA = [
+    ("id", "INTEGER"), ("session_id", "TEXT"), ("volunteer_id", "TEXT"), ("hand", "TEXT"),
+    ("mode", "TEXT"), ("started_at", "REAL"), ("ended_at", "REAL"), ("status", "TEXT"),
+    ("params_json", "TEXT"), ("path_json", "TEXT"), ("metrics_json", "TEXT"),
+]  # fmt: skip
+
+
+def circle_rows(n: int, loops: float = 4.5) -> list[list[float]]:
+    """n samples going `loops` times clockwise around CIRCLE, 1 ms apart."""
+    rows = np.zeros((n, len(SAMPLE_COLUMNS)))
+    col = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
+    k = np.arange(n)
+    theta = -2 * math.pi * loops * k / n
+    rows[:, col["t"]] = 0.001 * (k + 1)
+    rows[:, col["xx"]] = 0.5 + 0.05 * np.cos(theta)
+    rows[:, col["xy"]] = 0.05 * np.sin(theta)
+    rows[:, col["xz"]] = 0.5
+    rows[:, col["fx"]] = 3.0 + np.sin(k / 50.0)
+    rows[:, col["v_hy"]] = rows[:, col["v_sy"]] = -0.05
+    rows[:, col["eta_h"]] = rows[:, col["eta_exec"]] = 0.8
+    rows[:, col["safety_ok"]] = 1.0
+    return rows.tolist()
+
+
+def begin(recorder: Recorder) -> int:
+    return recorder.begin_trial("s1", "v1", "dominant", "shared", {"v_max": 0.2},
+                                CIRCLE.as_dict())  # fmt: skip
+
+
+def test_schema_is_exactly_the_studys(tmp_path):
+    recorder = Recorder(tmp_path / "db.sqlite3")
+    recorder.close()
+    db = sqlite3.connect(tmp_path / "db.sqlite3")
+    trials = [(row[1], row[2]) for row in db.execute("PRAGMA table_info(trials)")]
+    samples = [(row[1], row[2]) for row in db.execute("PRAGMA table_info(samples)")]
+    assert trials == TRIALS_SCHEMA
+    assert samples == [("trial_id", "INTEGER"), ("k", "INTEGER")] + [
+        (name, "REAL") for name in SAMPLE_COLUMNS
+    ]
+    assert db.execute("PRAGMA journal_mode").fetchone() == ("wal",)
+
+
+def test_trial_rows_metrics_and_csv(tmp_path):
+    recorder = Recorder(tmp_path / "db.sqlite3")
+    trial_id = begin(recorder)
+    rows = circle_rows(6000)
+    for i in range(0, len(rows), 100):
+        recorder.append(trial_id, rows[i : i + 100])
+    received = []
+    recorder.end_trial(trial_id, "completed", CIRCLE, received.append)
+    assert recorder.flush()
+    trial = recorder.trial(trial_id)
+    assert trial["status"] == "completed" and trial["samples"] == 6000
+    assert trial["params"] == {"v_max": 0.2} and trial["path"] == CIRCLE.as_dict()
+    stored = recorder.samples(trial_id)
+    assert np.array_equal(stored, np.array(rows))
+    assert trial["metrics"] == received[0] == metrics_of(stored, CIRCLE)
+    assert trial["metrics"]["complete"] and trial["metrics"]["loops_completed"] == 4
+    csv = "".join(recorder.samples_csv(trial_id)).splitlines()
+    assert csv[0] == ",".join(SAMPLE_COLUMNS) and len(csv) == 6001
+    assert [float(v) for v in csv[1].split(",")] == rows[0]
+    assert [t["id"] for t in recorder.trials()] == [trial_id]
+    recorder.close()
+
+
+def test_rows_reach_the_disk_within_half_a_second(tmp_path):
+    recorder = Recorder(tmp_path / "db.sqlite3")
+    trial_id = begin(recorder)
+    recorder.append(trial_id, circle_rows(100))
+    time.sleep(0.5)
+    db = sqlite3.connect(tmp_path / "db.sqlite3")
+    assert db.execute("SELECT COUNT(*) FROM samples").fetchone() == (100,)
+    recorder.close()
+
+
+def test_running_trials_become_interrupted_on_start(tmp_path):
+    recorder = Recorder(tmp_path / "db.sqlite3")
+    trial_id = begin(recorder)
+    recorder.append(trial_id, circle_rows(3000, loops=2.2))
+    recorder.close()  # the trial never ends, as when the server is killed
+    again = Recorder(tmp_path / "db.sqlite3")
+    trial = again.trial(trial_id)
+    assert trial["status"] == "interrupted" and trial["samples"] == 3000
+    assert trial["metrics"]["complete"] is False and trial["metrics"]["loops_completed"] == 2
+    assert trial["ended_at"] == pytest.approx(trial["started_at"] + 3.0)
+    assert begin(again) == trial_id + 1
+    again.close()
+
+
+def test_without_a_writable_folder_the_session_runs_and_says_so(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    recorder = Recorder(blocker / "db.sqlite3")
+    assert not recorder.ok and "not recording" in recorder.message
+    with pytest.raises(RecordingUnavailable):
+        recorder.trials()
+    manager = SessionManager(1, recorder)
+    session = manager.create("headless")
+    session.set_handle(session.snapshot()["x"] + [0.0, -0.02, 0.0])
+    session.start_trial("v1", "dominant")
+    time.sleep(0.3)
+    session.stop_trial()
+    snap = session.snapshot()
+    assert not snap["recording"] and "not recording" in snap["recording_message"]
+    assert snap["steps"] > 200 and snap["trial_status"] == "stopped"
+    assert recorder.flush()
+    time.sleep(0.05)  # the next snapshot carries the metrics
+    assert session.snapshot()["metrics"]["loops_completed"] == 0
+    manager.close_all()
+    recorder.close()
+
+
+def test_a_full_disk_stops_recording_and_nothing_else(tmp_path):
+    recorder = Recorder(tmp_path / "db.sqlite3")
+    trial_id = begin(recorder)
+    assert recorder.flush()
+    (pages,) = recorder._db.execute("PRAGMA page_count").fetchone()
+    recorder._db.execute(f"PRAGMA max_page_count = {pages}")  # the disk is now full
+    recorder.append(trial_id, circle_rows(2000))
+    received = []
+    recorder.end_trial(trial_id, "completed", CIRCLE, received.append)
+    assert recorder.flush()
+    assert not recorder.ok and "full" in recorder.message
+    assert received[0]["loops_completed"] == 4
+    recorder.append(trial_id, circle_rows(10))  # later rows are dropped quietly
+    assert recorder.flush()
+    recorder.close()
+
+
+def start_demo(data: Path) -> tuple[subprocess.Popen, str]:
+    """`pbsc demo --no-viewer` in a subprocess on a free port; (process, base URL)."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "demo", "--no-viewer", "--api-port", str(port),
+         "--data", str(data)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.time() + 30
+    while time.time() < deadline and process.poll() is None:
+        try:
+            httpx.get(f"{base}/api/sessions", timeout=1)
+            return process, base
+        except httpx.TransportError:
+            time.sleep(0.1)
+    process.kill()
+    raise RuntimeError(f"the demo did not start: {process.communicate()[0]}")
+
+
+@pytest.mark.slow
+def test_sigkill_loses_at_most_half_a_second(tmp_path):
+    process, base = start_demo(tmp_path)
+    try:
+        with httpx.Client(base_url=base, timeout=10) as http:
+            sid = http.post("/api/sessions", json={"autopilot": True}).json()["id"]
+            trial_id = http.post(f"/api/sessions/{sid}/trial", json={"action": "start"}).json()[
+                "trial_id"
+            ]
+            time.sleep(3.0)
+            trial_time = http.get(f"/api/sessions/{sid}/state").json()["trial_time"]
+            process.send_signal(signal.SIGKILL)
+            process.wait(timeout=10)
+    finally:
+        process.kill()
+        process.communicate()
+    db = sqlite3.connect(tmp_path / "pbsc.sqlite3")
+    assert db.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+    last_t, count = db.execute(
+        "SELECT MAX(t), COUNT(*) FROM samples WHERE trial_id = ?", (trial_id,)
+    ).fetchone()
+    db.close()
+    assert trial_time - last_t <= 0.5, f"lost {trial_time - last_t:.3f} s"
+    process, base = start_demo(tmp_path)
+    try:
+        trial = httpx.get(f"{base}/api/trials/{trial_id}").json()
+        assert trial["status"] == "interrupted" and trial["samples"] == count
+    finally:
+        process.send_signal(signal.SIGTERM)
+        assert "recordings written" in process.communicate(timeout=20)[0]

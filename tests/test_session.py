@@ -1,0 +1,166 @@
+"""Sessions on the real robot model: the real-time loop, the snapshot, commands, cap, close."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from app.recording import Recorder
+from app.session import (
+    MAX_LAG,
+    PUBLISH_PERIOD,
+    SNAPSHOT_KEYS,
+    TRAIL_LENGTH,
+    ServerFull,
+    SessionError,
+    SessionManager,
+    SessionNotFound,
+)
+from controller import ParameterError
+
+
+@pytest.fixture
+def recorder(tmp_path):
+    recorder = Recorder(tmp_path / "pbsc.sqlite3")
+    yield recorder
+    recorder.close()
+
+
+@pytest.fixture
+def manager(recorder):
+    manager = SessionManager(2, recorder)
+    yield manager
+    manager.close_all()
+
+
+def wait_for(condition, timeout=5.0):
+    deadline = time.perf_counter() + timeout
+    while not condition():
+        assert time.perf_counter() < deadline, "timed out"
+        time.sleep(0.01)
+
+
+def test_cap_then_server_full_then_free(manager):
+    first = manager.create("viewer")
+    manager.create("headless")
+    with pytest.raises(ServerFull, match="server full"):
+        manager.create("viewer")
+    manager.close(first.id)
+    assert first.closed and first.id not in [s.id for s in manager.list()]
+    with pytest.raises(SessionNotFound):
+        manager.get(first.id)
+    manager.create("viewer")
+
+
+def test_loop_holds_real_time_and_publishes_snapshots(manager):
+    before = time.perf_counter()
+    session = manager.create("headless")
+    after = time.perf_counter()
+    seen = set()
+    while time.perf_counter() - after < 1.0:
+        seen.add(session.snapshot()["steps"])
+        time.sleep(0.005)
+    snap = session.snapshot()
+    now = time.perf_counter()
+    assert set(snap) == set(SNAPSHOT_KEYS)
+    assert len(seen) >= 30, f"{len(seen)} snapshots in 1 s"
+    # Every 1 ms period of wall time is stepped or counted as dropped, never run ahead (the
+    # snapshot may be a publish period old, and the loop up to MAX_LAG behind before it drops).
+    periods = snap["steps"] + snap["dropped"]
+    assert (now - after - PUBLISH_PERIOD - MAX_LAG) * 1e3 <= periods <= (now - before) * 1e3 + 1
+    # The rate itself depends on the machine's load (lenient: the test machine is shared).
+    assert snap["steps"] >= 500 and 0.5 < snap["rtf"] < 1.05
+    assert snap["x"].shape == (3,) and snap["q"].shape == (7,) and snap["trail"].shape[1] == 3
+    assert 20 <= len(snap["trail"]) <= TRAIL_LENGTH
+
+
+def test_handle_pulls_the_ee_and_release_lets_go(manager):
+    session = manager.create("headless", mode="standalone")
+    x0 = session.snapshot()["x"].copy()
+    session.set_handle(x0 + [0.0, -0.02, 0.0])
+    snap = session.snapshot()
+    assert snap["handle_active"] and np.allclose(snap["handle"], x0 + [0.0, -0.02, 0.0])
+    wait_for(lambda: session.snapshot()["x"][1] < x0[1] - 0.005)
+    assert session.snapshot()["f_person"][1] < -1.0
+    session.release_handle()
+    wait_for(lambda: not session.snapshot()["f_person"].any())
+    assert not session.snapshot()["handle_active"]
+
+
+@pytest.mark.parametrize(
+    ("position", "message"),
+    [([np.nan, 0.0, 0.5], "finite"), ([5.0, 0.0, 0.5], "at most"), ([0.5, 0.0], "3 finite")],
+)
+def test_set_handle_refuses_bad_positions(manager, position, message):
+    session = manager.create("headless")
+    with pytest.raises(SessionError, match=message):
+        session.set_handle(position)
+
+
+def test_mode_and_params_are_validated_and_held_during_a_trial(manager):
+    session = manager.create("headless")
+    session.set_mode("impedance")
+    session.set_params(v_max=0.1)
+    assert session.snapshot()["mode"] == "impedance" and session.params.v_max == 0.1
+    with pytest.raises(ParameterError, match="mode"):
+        session.set_mode("fast")
+    with pytest.raises(ParameterError, match="v_max"):
+        session.set_params(v_max=5.0)
+    with pytest.raises(ParameterError, match="dt"):
+        session.set_params(dt=0.002)
+    with pytest.raises(ParameterError, match="bogus"):
+        session.set_params(bogus=1.0)
+    with pytest.raises(SessionError, match="hand"):
+        session.start_trial("v1", "left")
+    trial_id = session.start_trial("v1", "dominant")
+    assert session.snapshot()["trial_status"] == "running"
+    assert session.snapshot()["trial_id"] == trial_id
+    with pytest.raises(SessionError, match="running"):
+        session.set_mode("shared")
+    with pytest.raises(SessionError, match="running"):
+        session.set_params(v_max=0.2)
+    with pytest.raises(SessionError, match="running"):
+        session.start_trial("v1", "dominant")
+    session.stop_trial()
+    assert session.snapshot()["trial_status"] == "stopped"
+    with pytest.raises(SessionError, match="no trial"):
+        session.stop_trial()
+
+
+def test_reflex_error_shows_and_recovers(manager):
+    session = manager.create("headless")
+    session.station.robot.reflex.trip("force reflex: test")
+    wait_for(lambda: not session.snapshot()["safety_ok"])
+    assert session.snapshot()["safety_message"] == "force reflex: test"
+    session.recover()
+    wait_for(lambda: session.snapshot()["safety_ok"])
+
+
+def test_autopilot_pushes_along_the_circle(manager):
+    session = manager.create("headless")
+    session.set_autopilot(True)
+    time.sleep(1.5)
+    snap = session.snapshot()
+    assert snap["autopilot"] and snap["handle_active"]
+    assert np.linalg.norm(snap["f_person"]) > 1.0
+    assert snap["s_near"] > 0.02, "moved clockwise along the circle"
+    session.set_autopilot(False)
+    assert not session.snapshot()["autopilot"]
+
+
+def test_close_ends_a_running_trial_and_frees_the_slot(manager, recorder):
+    session = manager.create("viewer")
+    session.set_handle(session.snapshot()["x"] + [0.0, -0.02, 0.0])
+    trial_id = session.start_trial("v2", "non-dominant")
+    time.sleep(0.3)
+    start = time.perf_counter()
+    manager.close(session.id)
+    assert time.perf_counter() - start < 5.0
+    assert not session._thread.is_alive() and session.snapshot()["closed"]
+    assert manager.list() == []
+    assert recorder.flush()
+    trial = recorder.trial(trial_id)
+    assert trial["status"] == "stopped" and trial["hand"] == "non-dominant"
+    assert trial["samples"] >= 200 and trial["metrics"]["complete"] is False

@@ -1,0 +1,163 @@
+// The study's feedback display: the target circle, the current position and the trail, seen
+// from above with world +x (away from the robot's base) up the screen and +y to the left, as
+// the 3-D view's top-down camera and panel; clockwise on screen is clockwise from above. A pointer drag moves the session's hand handle; pointer up releases.
+// Protocol (app/api.py): the server sends "hello" (path, trail, reach) then "state" messages;
+// the page sends {"type":"handle","x":..,"y":..} (world m) and {"type":"release"}.
+"use strict";
+
+const TRAIL_SECONDS = 10;
+const TRAIL_RATE = 50; // Hz, as the server's trail
+const CIRCLE_SCREEN_SHARE = 0.3; // circle radius as a share of the shorter window side
+
+const canvas = document.getElementById("view");
+const ctx = canvas.getContext("2d");
+const dom = Object.fromEntries(
+  ["mode", "trial", "loops", "time", "safety", "updates", "status"].map((id) => [
+    id, document.getElementById(id),
+  ]),
+);
+const sessionId = new URLSearchParams(location.search).get("session");
+
+let path = null;     // {center: [x, y, z], radius} in m
+let trail = [];      // [[x, y], ...] in m, oldest first
+let state = null;    // latest "state" message
+let updates = 0;
+let socket = null;
+let dragging = false;
+let lastTrailT = -Infinity;
+
+function scale() {
+  return (CIRCLE_SCREEN_SHARE * Math.min(canvas.width, canvas.height)) / path.radius;
+}
+
+// Canvas pixels (device px) of the world point (x, y) in m, and back.
+function toScreen(x, y) {
+  const k = scale();
+  return [canvas.width / 2 - k * (y - path.center[1]), canvas.height / 2 - k * (x - path.center[0])];
+}
+
+function toWorld(px, py) {
+  const k = scale();
+  return [path.center[0] - (py - canvas.height / 2) / k, path.center[1] - (px - canvas.width / 2) / k];
+}
+
+function resize() {
+  const ratio = window.devicePixelRatio || 1;
+  canvas.width = Math.round(canvas.clientWidth * ratio);
+  canvas.height = Math.round(canvas.clientHeight * ratio);
+}
+
+function dot(x, y, radius, fill, stroke) {
+  const [px, py] = toScreen(x, y);
+  ctx.beginPath();
+  ctx.arc(px, py, radius, 0, 2 * Math.PI);
+  if (fill) { ctx.fillStyle = fill; ctx.fill(); }
+  if (stroke) { ctx.strokeStyle = stroke; ctx.lineWidth = 2; ctx.stroke(); }
+}
+
+function draw() {
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  if (path) {
+    const k = scale();
+    const [cx, cy] = toScreen(path.center[0], path.center[1]);
+    ctx.beginPath();
+    ctx.arc(cx, cy, k * path.radius, 0, 2 * Math.PI);
+    ctx.strokeStyle = "#4c8dff";
+    ctx.lineWidth = 6;
+    ctx.stroke();
+    if (trail.length > 1) {
+      ctx.beginPath();
+      trail.forEach(([x, y], i) => {
+        const [px, py] = toScreen(x, y);
+        if (i === 0) ctx.moveTo(px, py); else ctx.lineTo(px, py);
+      });
+      ctx.strokeStyle = "rgba(255, 209, 102, 0.8)";
+      ctx.lineWidth = 2;
+      ctx.stroke();
+    }
+    if (state) {
+      if (state.handle_active) dot(state.handle[0], state.handle[1], 9, null, "#9aa5b8");
+      dot(state.x[0], state.x[1], 8, "#ffd166", null);
+    }
+  }
+  requestAnimationFrame(draw);
+}
+
+function showState(s) {
+  dom.mode.textContent = s.mode + (s.autopilot ? " (autopilot)" : "");
+  dom.trial.textContent = s.trial_id === null ? "-" : `${s.trial_id} ${s.trial_status}`;
+  dom.loops.textContent = String(s.loop_count);
+  dom.time.textContent = s.trial_time.toFixed(1);
+  dom.safety.textContent = s.safety_ok ? "" : s.safety_message;
+  dom.updates.textContent = String(updates);
+  canvas.dataset.x = s.x.join(",");
+  canvas.dataset.handle = s.handle.join(",");
+}
+
+function onMessage(event) {
+  const message = JSON.parse(event.data);
+  if (message.type === "hello") {
+    path = message.path;
+    trail = message.trail.map((p) => [p[0], p[1]]);
+    dom.status.textContent = "live";
+  } else if (message.type === "state") {
+    updates += 1;
+    state = message;
+    if (state.t - lastTrailT >= 1 / TRAIL_RATE) {
+      trail.push([state.x[0], state.x[1]]);
+      if (trail.length > TRAIL_SECONDS * TRAIL_RATE) trail.shift();
+      lastTrailT = state.t;
+    }
+    showState(state);
+  } else if (message.type === "error") {
+    dom.status.textContent = message.message;
+  }
+}
+
+function connect() {
+  if (!sessionId) {
+    dom.status.textContent = "no session: open /feedback?session=ID (the link in the 3-D view)";
+    return;
+  }
+  const scheme = location.protocol === "https:" ? "wss" : "ws";
+  socket = new WebSocket(`${scheme}://${location.host}/ws/sessions/${encodeURIComponent(sessionId)}`);
+  socket.onmessage = onMessage;
+  socket.onclose = (event) => {
+    dom.status.textContent = `disconnected (${event.reason || event.code})`;
+  };
+}
+
+function send(message) {
+  if (socket && socket.readyState === WebSocket.OPEN) socket.send(JSON.stringify(message));
+}
+
+function pointerToWorld(event) {
+  const rect = canvas.getBoundingClientRect();
+  const ratio = canvas.width / rect.width;
+  return toWorld((event.clientX - rect.left) * ratio, (event.clientY - rect.top) * ratio);
+}
+
+canvas.addEventListener("pointerdown", (event) => {
+  if (!path) return;
+  dragging = true;
+  canvas.setPointerCapture(event.pointerId);
+  const [x, y] = pointerToWorld(event);
+  send({ type: "handle", x, y });
+});
+canvas.addEventListener("pointermove", (event) => {
+  if (!dragging) return;
+  const [x, y] = pointerToWorld(event);
+  send({ type: "handle", x, y });
+});
+for (const name of ["pointerup", "pointercancel"]) {
+  canvas.addEventListener(name, () => {
+    if (!dragging) return;
+    dragging = false;
+    send({ type: "release" });
+  });
+}
+
+window.addEventListener("resize", resize);
+resize();
+connect();
+requestAnimationFrame(draw);
