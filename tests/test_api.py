@@ -12,17 +12,14 @@ import io
 import json
 import math
 import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 import websockets
+from conftest import start_demo
 
 from app.recording import finite_or_none
 from app.session import SNAPSHOT_KEYS
@@ -32,33 +29,10 @@ from controller.metrics import Trace, trial_metrics
 CAP = 4
 
 
-def start_demo(data: Path) -> tuple[subprocess.Popen, str]:
-    """`pbsc demo --no-viewer` in a subprocess on a free port; (process, base URL) once it
-    answers."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    process = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "demo", "--no-viewer", "--api-port", str(port),
-         "--data", str(data), "--max-sessions", str(CAP)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.time() + 30
-    while time.time() < deadline and process.poll() is None:
-        try:
-            httpx.get(f"{base}/api/sessions", timeout=1)
-            return process, base
-        except httpx.TransportError:
-            time.sleep(0.1)
-    process.kill()
-    raise RuntimeError(f"the demo did not start: {process.communicate()[0]}")
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     """Base URL of a demo server (REST and feedback only) in its own process."""
-    process, base = start_demo(tmp_path_factory.mktemp("data"))
+    process, base = start_demo(tmp_path_factory.mktemp("data"), "--max-sessions", str(CAP))
     yield base
     process.send_signal(signal.SIGINT)
     output = process.communicate(timeout=20)[0]

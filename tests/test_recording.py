@@ -5,16 +5,13 @@ from __future__ import annotations
 
 import math
 import signal
-import socket
 import sqlite3
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
+from conftest import start_demo
 
 from app.recording import Recorder, RecordingUnavailable, metrics_of
 from app.session import SessionManager
@@ -149,28 +146,6 @@ def test_a_full_disk_stops_recording_and_nothing_else(tmp_path):
     recorder.append(trial_id, circle_rows(10))  # later rows are dropped quietly
     assert recorder.flush()
     recorder.close()
-
-
-def start_demo(data: Path) -> tuple[subprocess.Popen, str]:
-    """`pbsc demo --no-viewer` in a subprocess on a free port; (process, base URL)."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    process = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "demo", "--no-viewer", "--api-port", str(port),
-         "--data", str(data)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.time() + 30
-    while time.time() < deadline and process.poll() is None:
-        try:
-            httpx.get(f"{base}/api/sessions", timeout=1)
-            return process, base
-        except httpx.TransportError:
-            time.sleep(0.1)
-    process.kill()
-    raise RuntimeError(f"the demo did not start: {process.communicate()[0]}")
 
 
 @pytest.mark.slow
