@@ -1,0 +1,567 @@
+"""The live app's Viser side: each browser tab gets its own session, 3-D scene and GUI.
+
+    viewer = Viewer(manager, host="127.0.0.1", port=8080,
+                    feedback_url="http://127.0.0.1:8000/feedback")
+    viewer.start()      # serves http://127.0.0.1:8080
+    viewer.stop()       # closes the tabs' sessions, then the server
+
+A tab that connects gets a session from the `SessionManager` (or, at the cap, a "server full"
+message and nothing else); when it disconnects, its session is closed. Everything a tab shows is
+created through its own `client.scene` / `client.gui`. One view thread draws every tab at
+VIEW_RATE_HZ from `Session.snapshot()`, each tab's frame batched in `client.atomic()`; the
+sessions' 1 kHz loops never wait on it or on a browser. See docs/viewer.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import mujoco
+import numpy as np
+import viser
+import viser.uplot as uplot
+
+from app.scene import ARROWS, SessionScene
+from app.session import HANDS, ServerFull, Session, SessionManager
+from controller import LawParams, ParameterError, Path
+from controller.params import MODES
+from robot.model import EE_SITE, HOME_Q, JOINT_NAMES, resolve_model
+
+log = logging.getLogger(__name__)
+
+VIEW_RATE_HZ = 30.0
+"""Frames per second drawn for every tab (scene, readouts, feedback panel)."""
+CHART_SECONDS = 10.0
+"""Time span of the live charts (s)."""
+CHART_EVERY = 3
+"""The charts are re-sent every CHART_EVERY frames (10 Hz): a chart re-draws all its points."""
+PARAM_SETTLE = 0.4
+"""A typed parameter is applied once it has not changed for this long (s), so that the law is
+not restarted at every keystroke."""
+PANEL_PIXELS = 220
+"""Side of the feedback panel's image (px)."""
+CAMERA_PRESETS = ("3-D", "Top-down")
+
+
+def _camera_pose(preset: str, center: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(position m, look_at m, vertical fov rad) of a camera preset around the path's centre.
+    3-D shows the whole arm from the person's side (+x); top-down looks straight down from high
+    above the hand, +x (away from the robot's base) up the screen, as the feedback panel."""
+    if preset == "Top-down":
+        return center + np.array([-1e-3, 0.0, 1.0]), center, math.radians(25.0)
+    return (
+        center + np.array([0.55, -0.60, 0.30]),
+        center + np.array([-0.22, 0.0, -0.12]),
+        math.radians(50.0),
+    )
+
+
+class FeedbackPanel:
+    """The study's screen as a small RGB image: the path, the trail, the goal and the EE, seen
+    from above with +x up and +y to the left (as the top-down camera)."""
+
+    def __init__(self, path: Path, pixels: int = PANEL_PIXELS) -> None:
+        ring = np.array([path.point(s) for s in np.linspace(0.0, 1.0, 721)])[:, :2]
+        self._center = 0.5 * (ring.min(axis=0) + ring.max(axis=0))
+        self._scale = 0.6 * pixels / (2.0 * float(np.abs(ring - self._center).max()))
+        """Pixels per metre."""
+        self._n = pixels
+        background = np.full((pixels, pixels, 3), 255, dtype=np.uint8)
+        self._paint(background, self._pixels(_densify(ring)), (40, 40, 40), radius=1)
+        self._background = background
+
+    def draw(self, trail: np.ndarray, x: np.ndarray, x_d: np.ndarray) -> np.ndarray:
+        """The panel for a trail ((N, 3) m, oldest first), the EE x and the goal x_d (m)."""
+        image = self._background.copy()
+        if len(trail) >= 2:
+            self._paint(image, self._pixels(_densify(trail[:, :2])), (200, 30, 160), radius=1)
+        self._paint(image, self._pixels(np.asarray(x_d)[None, :2]), (60, 170, 60), radius=3)
+        self._paint(image, self._pixels(np.asarray(x)[None, :2]), (38, 100, 210), radius=5)
+        return image
+
+    def _pixels(self, xy: np.ndarray) -> np.ndarray:
+        """(row, col) integer pixels of world (x, y) points: row grows with -x, col with -y;
+        points beyond the panel are put on its border, so the EE never leaves the screen."""
+        d = (xy - self._center) * self._scale
+        return np.clip(np.rint(self._n / 2 - d).astype(int), 0, self._n - 1)
+
+    def _paint(
+        self, image: np.ndarray, rc: np.ndarray, color: tuple[int, int, int], radius: int
+    ) -> None:
+        offsets = np.array(
+            [
+                (i, j)
+                for i in range(-radius, radius + 1)
+                for j in range(-radius, radius + 1)
+                if i * i + j * j <= radius * radius + radius
+            ]
+        )
+        points = (rc[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
+        inside = np.all((points >= 0) & (points < self._n), axis=1)
+        points = points[inside]
+        image[points[:, 0], points[:, 1]] = color
+
+
+def _densify(xy: np.ndarray, step: float = 5e-4) -> np.ndarray:
+    """Points every `step` m or closer along a polyline, so that a painted trail is unbroken."""
+    gaps = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    counts = np.maximum(1, np.ceil(gaps / step).astype(int))
+    u = np.concatenate([np.arange(c) / c for c in counts])
+    start = np.repeat(np.arange(len(gaps)), counts)
+    return np.vstack([xy[start] + u[:, None] * (xy[start + 1] - xy[start]), xy[-1:]])
+
+
+def _param_step(default: float, low: float) -> float:
+    """Arrow step of a parameter's number input: a tenth of the finest order of magnitude of
+    its default and its lower bound, so that either can be typed exactly."""
+    finest = min((abs(v) for v in (default, low) if v), default=1.0)
+    return 10.0 ** (math.floor(math.log10(finest)) - 1)
+
+
+class _Charts:
+    """The last CHART_SECONDS of eta_h, eta_r, eta_s, |f| and disagreement, as two uPlots."""
+
+    def __init__(self, gui: viser.GuiApi) -> None:
+        self._n = int(CHART_SECONDS * VIEW_RATE_HZ)
+        self._data = np.full((6, self._n), np.nan)
+        self._count = 0
+        self._t0 = time.monotonic()
+        empty = tuple(np.zeros(1) for _ in range(4))
+        time_axis: uplot.Series = {"label": "t (s)"}
+        self.eta = gui.add_uplot(
+            empty,
+            (
+                time_axis,
+                {"label": "eta_h", "stroke": _css(ARROWS["v_h"].color), "width": 1.5},
+                {"label": "eta_r", "stroke": _css(ARROWS["v_r"].color), "width": 1.5},
+                {"label": "eta_s", "stroke": _css(ARROWS["v_s"].color), "width": 1.5},
+            ),
+            title="performance",
+            scales={"x": {"time": False}, "y": {"range": (0.0, 1.0)}},
+            aspect=1.8,
+        )
+        self.force = gui.add_uplot(
+            empty[:3],
+            (
+                time_axis,
+                {"label": "|f| (N)", "stroke": _css(ARROWS["f"].color), "width": 1.5, "scale": "N"},
+                {"label": "disagreement (%)", "stroke": "#555", "width": 1.5, "scale": "%"},
+            ),
+            title="force and disagreement",
+            scales={"x": {"time": False}, "N": {"auto": True}, "%": {"range": (0.0, 100.0)}},
+            axes=({}, {"scale": "N"}, {"scale": "%", "side": 1}),
+            aspect=1.8,
+        )
+
+    def add(self, snap: Mapping[str, Any]) -> None:
+        """Append one frame's values."""
+        disagreement = snap["disagreement"]
+        i = self._count % self._n
+        self._data[:, i] = (
+            time.monotonic() - self._t0,
+            snap["eta_h"],
+            snap["eta_r"],
+            snap["eta_s"],
+            float(np.linalg.norm(snap["f"])),
+            math.nan if disagreement is None else disagreement,
+        )
+        self._count += 1
+
+    def send(self) -> None:
+        """Re-send both charts, oldest sample first."""
+        n = min(self._count, self._n)
+        order = (np.arange(self._count - n, self._count)) % self._n
+        t, eta_h, eta_r, eta_s, f, disagreement = self._data[:, order]
+        self.eta.data = (t, eta_h, eta_r, eta_s)
+        self.force.data = (t, f, disagreement)
+
+
+def _css(rgb: tuple[int, int, int]) -> str:
+    return "#{:02x}{:02x}{:02x}".format(*rgb)
+
+
+class _Tab:
+    """One browser tab: its session, its scene, its GUI, and the drag state of its handle."""
+
+    def __init__(
+        self, client: viser.ClientHandle, session: Session, model: mujoco.MjModel, feedback: str
+    ) -> None:
+        self.client = client
+        self.session = session
+        self._lock = threading.Lock()
+        self._dragging = False
+        self._pending: dict[str, tuple[float | bool, float]] = {}
+        self._frame = 0
+        self._draw = threading.Lock()
+        """Held while a frame is drawn; `gone` is set under it, so no frame follows it."""
+        self.gone = False
+        """The browser has disconnected."""
+        self.ended = False
+        with client.atomic():
+            self.scene = SessionScene(client.scene, model, session.path, self._on_drag)
+            self._build_gui(client.gui, f"{feedback}?session={session.id}")
+
+    # Input from the browser ---------------------------------------------------------------
+
+    def _on_drag(self, phase: str, position: np.ndarray) -> None:
+        with self._lock:
+            self._dragging = phase != "end"
+            if not self._dragging:
+                self.session.release_handle()
+                return
+        try:
+            self.session.set_handle(position)
+        except ValueError as e:
+            self._notify("Handle", str(e))
+
+    def _notify(self, title: str, message: str) -> None:
+        self.client.add_notification(title, message, color="red", auto_close_seconds=6.0)
+
+    def _command(self, title: str, action: Callable[[], object]) -> None:
+        """Run a session command for the GUI; a refusal is shown, never raised."""
+        try:
+            action()
+        except ValueError as e:
+            self._notify(title, str(e))
+
+    # GUI --------------------------------------------------------------------------------
+
+    def _build_gui(self, gui: viser.GuiApi, feedback_link: str) -> None:
+        session = self.session
+        snap = session.snapshot()
+        gui.add_markdown(f"**pbsc** · session `{session.id}`")
+        gui.add_html(
+            f'<div style="padding: 0 0.75em"><a href="{feedback_link}" target="_blank">'
+            "Open the feedback display</a></div>"
+        )
+        with gui.add_folder("Control"):
+            self.mode = gui.add_dropdown("Mode", MODES, initial_value=session.mode)
+            self.autopilot = gui.add_checkbox(
+                "Simulated volunteer",
+                snap["autopilot"],
+                hint="A simulated volunteer pushes the forearm instead of the mouse handle.",
+            )
+            self.safety = gui.add_markdown("")
+            self.recover = gui.add_button("Recover", disabled=True, color="red")
+            camera = gui.add_button_group("Camera", CAMERA_PRESETS)
+            show_arm = gui.add_checkbox(
+                "Show arm", True, hint="Hide the arm to see the circle, the trail and the arrows."
+            )
+        with gui.add_folder("Trial"):
+            self.volunteer = gui.add_text("Volunteer id", "V01")
+            self.hand = gui.add_dropdown("Hand", HANDS, initial_value=HANDS[0])
+            start = gui.add_button("Start trial", color="green")
+            stop = gui.add_button("Stop trial")
+            reset = gui.add_button("Reset", hint="Robot home, law at rest; stops a trial.")
+            self.trial = gui.add_markdown("")
+        with gui.add_folder("Live"):
+            self.readouts = gui.add_markdown("")
+            self.charts = _Charts(gui)
+        with gui.add_folder("Feedback display"):
+            self.panel = FeedbackPanel(session.path)
+            self.panel_image = gui.add_image(
+                self.panel.draw(snap["trail"], snap["x"], snap["x_d"]),
+                format="jpeg",
+                jpeg_quality=90,
+            )
+        with gui.add_folder("Law parameters", expand_by_default=False):
+            gui.add_markdown(
+                "Hover a name for its meaning, unit and range. A value out of range is "
+                "refused with a message and the law keeps its last valid value."
+            )
+            self.param_error = gui.add_markdown("")
+            self.params = {row["name"]: self._param_input(gui, row) for row in LawParams.table()}
+
+        @self.mode.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is not None:
+                self._command("Mode", lambda: session.set_mode(self.mode.value))
+
+        @self.autopilot.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is not None:
+                self._command("Autopilot", lambda: session.set_autopilot(self.autopilot.value))
+
+        @self.recover.on_click
+        def _(_: viser.GuiEvent) -> None:
+            self._command("Recover", session.recover)
+
+        @camera.on_click
+        def _(_: viser.GuiEvent) -> None:
+            # Top-down is the study's screen: the hand right above the EE would hide the circle.
+            show_arm.value = camera.value != "Top-down"
+            self.set_camera(camera.value)
+
+        @show_arm.on_update
+        def _(_: viser.GuiEvent) -> None:
+            self.scene.arm.visible = show_arm.value
+
+        @start.on_click
+        def _(_: viser.GuiEvent) -> None:
+            self._command(
+                "Trial", lambda: session.start_trial(self.volunteer.value, self.hand.value)
+            )
+
+        @stop.on_click
+        def _(_: viser.GuiEvent) -> None:
+            self._command("Trial", session.stop_trial)
+
+        @reset.on_click
+        def _(_: viser.GuiEvent) -> None:
+            self._command("Reset", session.reset)
+
+    def set_camera(self, preset: str) -> None:
+        """Move this tab's camera to a preset of CAMERA_PRESETS."""
+        position, look_at, fov = _camera_pose(preset, self.session.path.center)
+        camera = self.client.camera
+        camera.up_direction = (0.0, 0.0, 1.0)
+        camera.position = position
+        camera.look_at = look_at
+        camera.fov = fov
+
+    def _param_input(self, gui: viser.GuiApi, row: dict[str, Any]) -> viser.GuiInputHandle:
+        name, (low, high), unit = row["name"], row["range"], row["unit"]
+        value = getattr(self.session.params, name)
+        hint = f"{row['doc']}. Range [{low:g}, {high:g}]{' ' + unit if unit else ''}."
+        label = f"{name} ({unit})" if unit else name
+        if isinstance(row["default"], bool):
+            handle = gui.add_checkbox(label, value, hint=hint)
+        else:
+            handle = gui.add_number(label, value, step=_param_step(row["default"], low), hint=hint)
+
+        @handle.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is not None:
+                with self._lock:
+                    self._pending[name] = (handle.value, time.monotonic())
+
+        return handle
+
+    # Drawing (view thread) ----------------------------------------------------------------
+
+    def refresh(self) -> None:
+        """Draw the session's latest snapshot into this tab (one atomic batch)."""
+        with self._draw:
+            if self.gone:
+                return
+            self._apply_settled_params()
+            snap = self.session.snapshot()
+            with self.client.atomic():
+                if snap["closed"]:
+                    self._end()
+                    return
+                with self._lock:
+                    self.scene.update(snap, not self._dragging)
+                self._update_gui(snap)
+            self._frame += 1
+
+    def disconnect(self) -> None:
+        """The browser is gone: draw no more, close the session."""
+        with self._draw:
+            self.gone = True
+        self.session.close()
+
+    def _apply_settled_params(self) -> None:
+        now = time.monotonic()
+        with self._lock:
+            settled = {k: v for k, (v, t) in self._pending.items() if now - t >= PARAM_SETTLE}
+            for name in settled:
+                del self._pending[name]
+        if not settled:
+            return
+        try:
+            self.session.set_params(**settled)
+        except (ParameterError, ValueError) as e:
+            self.param_error.content = f"**Refused:** {e}"
+        else:
+            self.param_error.content = ""
+
+    def _update_gui(self, snap: Mapping[str, Any]) -> None:
+        self.mode.value = snap["mode"]
+        self.autopilot.value = snap["autopilot"]
+        with self._lock:
+            pending = set(self._pending)
+        if not self.param_error.content:
+            for name, value in snap["params"].items():
+                if name not in pending:
+                    self.params[name].value = value
+        ok = snap["safety_ok"]
+        self.safety.content = (
+            "Safety: **ok**" if ok else f"Safety: **stopped** — {snap['safety_message']}"
+        )
+        self.recover.disabled = ok
+        self.trial.content = (
+            f"Trial: **{snap['trial_status']}**"
+            + (f" (#{snap['trial_id']})" if snap["trial_id"] is not None else "")
+            + f" · loop {snap['loop_count']} of 4 · {snap['trial_time']:.1f} s"
+        )
+        self.readouts.content = _readouts(snap)
+        self.charts.add(snap)
+        if self._frame % CHART_EVERY == 0:
+            self.charts.send()
+            self.panel_image.image = self.panel.draw(snap["trail"], snap["x"], snap["x_d"])
+
+    def _end(self) -> None:
+        if not self.ended:
+            self.ended = True
+            self.client.gui.reset()
+            self.client.scene.reset()
+            self.client.gui.add_markdown("## Session ended\nReload the page for a new session.")
+
+
+def _ee_home(model: mujoco.MjModel) -> np.ndarray:
+    """The `ee` site's position at HOME_Q (m), where the study's circle starts."""
+    data = mujoco.MjData(model)
+    for name, q in zip(JOINT_NAMES, HOME_Q, strict=True):
+        data.qpos[model.joint(name).qposadr[0]] = q
+    mujoco.mj_kinematics(model, data)
+    return data.site(EE_SITE).xpos.copy()
+
+
+def _readouts(snap: Mapping[str, Any]) -> str:
+    """The live numbers as a markdown table."""
+    f, v_s = np.linalg.norm(snap["f"]), np.linalg.norm(snap["v_s"])
+    disagreement = snap["disagreement"]
+    rows = (
+        (
+            "eta_h / eta_r / eta_s",
+            f"{snap['eta_h']:.2f} / {snap['eta_r']:.2f} / {snap['eta_s']:.2f}",
+        ),
+        ("eta_exec", f"{snap['eta_exec']:.2f}"),
+        ("\\|f\\|", f"{f:.2f} N"),
+        ("\\|v_s\\|", f"{100 * v_s:.1f} cm/s"),
+        ("disagreement", "–" if disagreement is None else f"{disagreement:.0f} %"),
+        ("rho", f"{1000 * snap['rho']:.1f} mm"),
+        ("real-time factor", f"{snap['rtf']:.2f} ({snap['overruns']} late steps)"),
+    )
+    legend = " · ".join(
+        f'<span style="color:{_css(s.color)}">■</span> {n}' for n, s in ARROWS.items()
+    )
+    return "| | |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows) + f"\n\n{legend}"
+
+
+class Viewer:
+    """The Viser server of the live app: one session per tab, drawn by one view thread."""
+
+    def __init__(
+        self,
+        manager: SessionManager,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        feedback_url: str = "http://127.0.0.1:8000/feedback",
+    ) -> None:
+        """`feedback_url`: the feedback page; each tab links to `{feedback_url}?session={id}`."""
+        self.manager = manager
+        self.host = host
+        self.requested_port = port
+        self.feedback_url = feedback_url
+        self.model = mujoco.MjModel.from_xml_path(str(resolve_model(manager.model)))
+        """The arm's MJCF, only read (for its geoms and forward kinematics)."""
+        self.server: viser.ViserServer | None = None
+        self._tabs: dict[int, _Tab | None] = {}
+        """Client id -> its tab; None while the tab is being built."""
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def port(self) -> int:
+        """The port served (Viser takes the next free one if the requested port is taken)."""
+        return self.server.get_port() if self.server else self.requested_port
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    def sessions(self) -> dict[int, Session]:
+        """Client id -> session of every tab that has one."""
+        with self._lock:
+            return {cid: tab.session for cid, tab in self._tabs.items() if tab is not None}
+
+    def tab_scene(self, client_id: int) -> SessionScene | None:
+        """The scene of a connected tab (for tests and tools), None if it has none."""
+        with self._lock:
+            tab = self._tabs.get(client_id)
+        return tab.scene if tab else None
+
+    def start(self) -> None:
+        """Serve on host:port and start the view thread."""
+        server = viser.ViserServer(
+            host=self.host, port=self.requested_port, label="pbsc", verbose=False
+        )
+        position, look_at, fov = _camera_pose(CAMERA_PRESETS[0], _ee_home(self.model))
+        server.initial_camera.position = position
+        server.initial_camera.look_at = look_at
+        server.initial_camera.fov = fov
+        server.initial_camera.up = (0.0, 0.0, 1.0)
+        server.on_client_connect(self._connect)
+        server.on_client_disconnect(self._disconnect)
+        self.server = server
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="viewer", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop drawing, close every tab's session, stop the server."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        with self._lock:
+            tabs = [tab for tab in self._tabs.values() if tab is not None]
+            self._tabs.clear()
+        for tab in tabs:
+            tab.disconnect()
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+
+    # Tabs ---------------------------------------------------------------------------------
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        try:
+            session = self.manager.create("viewer")
+        except ServerFull as e:
+            client.gui.add_markdown(f"## Server full\n{e}")
+            client.add_notification("Server full", str(e), color="red", with_close_button=False)
+            return
+        with self._lock:
+            self._tabs[client.client_id] = None
+        try:
+            tab = _Tab(client, session, self.model, self.feedback_url)
+        except Exception:
+            log.exception("building the tab of client %d failed", client.client_id)
+            with self._lock:
+                self._tabs.pop(client.client_id, None)
+            session.close()
+            return
+        with self._lock:
+            if client.client_id in self._tabs:
+                self._tabs[client.client_id] = tab
+                return
+        # The tab disconnected while it was being built.
+        session.close()
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            tab = self._tabs.pop(client.client_id, None)
+        if tab is not None:
+            tab.disconnect()
+
+    def _run(self) -> None:
+        period = 1.0 / VIEW_RATE_HZ
+        deadline = time.perf_counter()
+        while not self._stop.is_set():
+            with self._lock:
+                tabs = [tab for tab in self._tabs.values() if tab is not None and not tab.ended]
+            for tab in tabs:
+                try:
+                    tab.refresh()
+                except Exception:
+                    log.exception("drawing the tab of session %s failed", tab.session.id)
+            deadline = max(deadline + period, time.perf_counter())
+            self._stop.wait(deadline - time.perf_counter())
