@@ -61,9 +61,7 @@ def test_bundled_model_carries_the_reference_numbers():
 
 def test_gripper_and_forearm_add_no_mass():
     with_hand = mujoco.MjModel.from_xml_path(str(BUNDLED_PATH))
-    stripped = re.sub(
-        r'<geom (class="hand" |name="forearm")[^>]*/>', "", BUNDLED_PATH.read_text()
-    )
+    stripped = re.sub(r'<geom (class="hand" |name="forearm")[^>]*/>', "", BUNDLED_PATH.read_text())
     bare = mujoco.MjModel.from_xml_string(stripped)
     assert bare.ngeom == with_hand.ngeom - 4
     np.testing.assert_array_equal(bare.body_mass, with_hand.body_mass)
