@@ -35,9 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from app.station import FACTOR_COLUMNS, SAMPLE_COLUMNS
+from app.station import SAMPLE_COLUMNS, trace_from_samples
 from controller import Path, path_from_dict
-from controller.metrics import Trace, trial_metrics
+from controller.metrics import trial_metrics
 
 COMMIT_PERIOD = 0.2
 """Longest wall time (s) between two commits while rows are waiting."""
@@ -76,25 +76,6 @@ def finite_or_none(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [finite_or_none(v) for v in value]
     return value
-
-
-def trace_from_samples(rows: np.ndarray) -> Trace:
-    """The metrics' Trace of recorded rows (N, len(SAMPLE_COLUMNS)) in SAMPLE_COLUMNS order."""
-    rows = np.asarray(rows, dtype=float).reshape(-1, len(SAMPLE_COLUMNS))
-    index = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
-
-    def vector(name: str) -> np.ndarray:
-        return rows[:, [index[f"{name}{axis}"] for axis in "xyz"]]
-
-    def column(name: str) -> np.ndarray:
-        return rows[:, index[name]]
-
-    return Trace(
-        t=column("t"), x=vector("x"), f=vector("f"), v_h=vector("v_h"), v_s=vector("v_s"),
-        eta_h=column("eta_h"), eta_r=column("eta_r"), eta_s=column("eta_s"),
-        eta_exec=column("eta_exec"),
-        factors={name: column(name) for name in FACTOR_COLUMNS},
-    )  # fmt: skip
 
 
 def metrics_of(rows: np.ndarray, path: Path) -> dict[str, Any] | None:
@@ -151,7 +132,7 @@ class Recorder:
         self._queue.put(("begin", values))
         return trial_id
 
-    def append(self, trial_id: int, rows: list[list[float]]) -> None:
+    def append(self, trial_id: int, rows: np.ndarray) -> None:
         """Queue rows of trial `trial_id`, in SAMPLE_COLUMNS order, in recording order."""
         self._queue.put(("rows", trial_id, rows))
 
@@ -291,7 +272,9 @@ class Recorder:
                 k0 = self._counts.get(trial_id, 0)
                 self._counts[trial_id] = k0 + len(rows)
                 self._buffers.setdefault(trial_id, []).append(np.asarray(rows, dtype=float))
-                params = [(trial_id, k0 + i, *row) for i, row in enumerate(rows)]
+                params = [
+                    (trial_id, k0 + i, *row) for i, row in enumerate(np.asarray(rows).tolist())
+                ]
                 statements.append((_INSERT_SAMPLE, params))
             elif kind == "end":
                 _, trial_id, status, ended_at, path, on_metrics = item

@@ -44,7 +44,14 @@ from typing import Any
 import numpy as np
 
 from app.recording import Recorder
-from app.station import FACTOR_COLUMNS, ForearmSpring, Station, study_circle
+from app.station import (
+    FACTOR_COLUMNS,
+    SAMPLE_COLUMNS,
+    ForearmSpring,
+    LoopCounter,
+    Station,
+    study_circle,
+)
 from app.volunteer import default_volunteer
 from controller import LawParams, ParameterError
 from controller.params import MODES
@@ -159,9 +166,10 @@ class Session:
         self._trial_labels = ("", "dominant")
         self._trial_t0 = 0.0
         self._trial_steps = 0
-        self._progress = 0.0
-        self._s_prev = 0.0
-        self._rows: list[list[float]] = []
+        self._loops = LoopCounter()
+        self._block = np.empty((FLUSH_STEPS, len(SAMPLE_COLUMNS)))
+        """Rows of the running trial not yet handed to the recorder (the first `_filled`)."""
+        self._filled = 0
         self._metrics: dict | None = None
         # Loop statistics.
         self._steps = 0
@@ -248,8 +256,7 @@ class Session:
             self._trial_labels = (volunteer_id, hand)
             self._trial_t0 = self.station.t
             self._trial_steps = 0
-            self._progress = 0.0
-            self._s_prev = self.path.nearest(self.station.state.x)[0]
+            self._loops = LoopCounter(self.path.nearest(self.station.state.x)[0])
             self._metrics = None
             if self._volunteer is not None:
                 self._start_volunteer(hand)
@@ -338,9 +345,9 @@ class Session:
         return receive
 
     def _flush_rows(self) -> None:
-        if self._rows:
-            self.recorder.append(self._trial_id, self._rows)
-            self._rows = []
+        if self._filled:
+            self.recorder.append(self._trial_id, self._block[: self._filled].copy())
+            self._filled = 0
 
     def _step(self) -> None:
         """One control period (under the lock)."""
@@ -365,16 +372,14 @@ class Session:
             self._trail_count = min(self._trail_count + 1, TRAIL_LENGTH)
         if self._trial_status != "running":
             return
-        row = station.sample(command, f_person, handle)
+        row = self._block[self._filled]
+        station.record(command, f_person, handle, row)
         row[0] = station.t - self._trial_t0
-        self._rows.append(row)
+        self._filled += 1
         self._trial_steps += 1
-        ds = command.s_near - self._s_prev
-        self._progress += ds - round(ds)
-        self._s_prev = command.s_near
-        if self._progress >= TRIAL_LOOPS + LOOP_MARGIN:
+        if self._loops.update(command.s_near) >= TRIAL_LOOPS + LOOP_MARGIN:
             self._end_trial("completed")
-        elif len(self._rows) >= FLUSH_STEPS:
+        elif self._filled == FLUSH_STEPS:
             self._flush_rows()
 
     def _run(self) -> None:
@@ -453,8 +458,8 @@ class Session:
             "trial_id": self._trial_id,
             "volunteer_id": volunteer_id,
             "hand": hand,
-            "loops": self._progress,
-            "loop_count": max(0, min(TRIAL_LOOPS, math.floor(self._progress))),
+            "loops": self._loops.loops,
+            "loop_count": max(0, min(TRIAL_LOOPS, math.floor(self._loops.loops))),
             "trial_time": (station.t - self._trial_t0) if running else self._trial_steps * p.dt,
             "metrics": self._metrics,
             "t": station.t,

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller import Command, LawParams, Path, make_law
+from controller.metrics import Trace
 from controller.paths import Circle
 from robot.robot import Robot
 
@@ -29,6 +30,41 @@ SAMPLE_COLUMNS = (
     "safety_ok",
 )
 """Columns of one recorded sample (samples.csv and the SQLite `samples` table), in order."""
+COLUMN = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
+"""Index of each column in a recorded row."""
+
+
+def vector_columns(name: str) -> slice:
+    """The three columns of vector `name` (e.g. "v_s" -> vsx, vsy, vsz) in a recorded row."""
+    start = COLUMN[f"{name}x"]
+    return slice(start, start + 3)
+
+
+def trace_from_samples(rows: np.ndarray) -> Trace:
+    """The metrics' Trace of recorded rows (N, len(SAMPLE_COLUMNS)) in SAMPLE_COLUMNS order."""
+    rows = np.asarray(rows, dtype=float).reshape(-1, len(SAMPLE_COLUMNS))
+    return Trace(
+        t=rows[:, 0], x=rows[:, vector_columns("x")], f=rows[:, vector_columns("f")],
+        v_h=rows[:, vector_columns("v_h")], v_s=rows[:, vector_columns("v_s")],
+        eta_h=rows[:, COLUMN["eta_h"]], eta_r=rows[:, COLUMN["eta_r"]],
+        eta_s=rows[:, COLUMN["eta_s"]], eta_exec=rows[:, COLUMN["eta_exec"]],
+        factors={name: rows[:, COLUMN[name]] for name in FACTOR_COLUMNS},
+    )  # fmt: skip
+
+
+class LoopCounter:
+    """Unwrapped progress along a closed path, in loops, from successive s_near (one per step:
+    a step moves far less than half a loop)."""
+
+    def __init__(self, s_start: float = 0.0) -> None:
+        self.loops = 0.0
+        self._s = s_start
+
+    def update(self, s_near: float) -> float:
+        ds = s_near - self._s
+        self.loops += ds - round(ds)
+        self._s = s_near
+        return self.loops
 
 
 def study_circle(robot: Robot, radius: float = 0.05) -> Circle:
@@ -98,18 +134,31 @@ class Station:
         self.last = command
         return command
 
-    def sample(self, command: Command, f_person: np.ndarray, handle: np.ndarray) -> list[float]:
-        """The recorded row of this step, in SAMPLE_COLUMNS order."""
+    def record(
+        self, command: Command, f_person: np.ndarray, handle: np.ndarray, out: np.ndarray
+    ) -> None:
+        """Write this step's recorded row, in SAMPLE_COLUMNS order, into `out` (a row of a
+        preallocated block: the 1 kHz loops allocate nothing here)."""
         state = self.state
-        row = [self.t]
-        for vector in (
+        out[0] = self.t
+        for columns, vector in zip(_VECTOR_SLICES, (
             state.x, handle, state.f, f_person, command.v_h, command.v_r, command.v_s,
             command.x_d, command.f_field,
-        ):  # fmt: skip
-            row.extend(np.asarray(vector, dtype=float).tolist())
-        row += [command.s_near, command.eta_h, command.eta_r, command.eta_s, command.eta_exec]
-        for factors in (command.factors_h, command.factors_r, command.factors_s,
-                        command.factors_exec):  # fmt: skip
-            row.extend(factors)
-        row.append(1.0 if state.safety_ok else 0.0)
-        return row
+        ), strict=True):  # fmt: skip
+            out[columns] = vector
+        out[_SCALARS] = (
+            command.s_near,
+            command.eta_h,
+            command.eta_r,
+            command.eta_s,
+            command.eta_exec,
+        )
+        out[_FACTORS] = (
+            command.factors_h + command.factors_r + command.factors_s + command.factors_exec
+        )
+        out[-1] = state.safety_ok
+
+
+_VECTOR_SLICES = tuple(vector_columns(name) for name in SAMPLE_VECTORS)
+_SCALARS = slice(COLUMN[SAMPLE_SCALARS[0]], COLUMN[SAMPLE_SCALARS[-1]] + 1)
+_FACTORS = slice(COLUMN[FACTOR_COLUMNS[0]], COLUMN[FACTOR_COLUMNS[-1]] + 1)

@@ -30,10 +30,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.population import PopulationError, VolunteerSpec, draw_population, load_population
-from app.station import FACTOR_COLUMNS, SAMPLE_COLUMNS, SAMPLE_SCALARS, Station
+from app.station import SAMPLE_COLUMNS, LoopCounter, Station, trace_from_samples
 from app.volunteer import HANDS, HandParams, Volunteer
 from controller import LawParams, path_from_dict
-from controller.metrics import MetricParams, Trace, TrialMetrics, loop_boundaries, trial_metrics
+from controller.metrics import MetricParams, TrialMetrics, loop_boundaries, trial_metrics
 from controller.params import MODES, ParameterError
 from controller.paths import Path
 from controller.vec import EPS
@@ -44,13 +44,6 @@ PER_SAMPLE = ("t", "x", "y", "force", "eta_exec", "disagreement", "analysed")
 """Decimated per-sample series a `TrialRecord` keeps: t (s), EE x and y (m), |f| (N), eta_exec,
 disagreement 100 angle(v_h, v_s) / pi (%, NaN where either is zero), analysed (1 in the loops
 that count, 0 in the discarded one)."""
-
-_COLUMN = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
-
-
-def _vector(name: str) -> slice:
-    start = _COLUMN[f"{name}x"]
-    return slice(start, start + 3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,62 +138,21 @@ def simulate(spec: TrialSpec) -> tuple[np.ndarray, str, Station]:
     volunteer = Volunteer(spec.hand_params, station.path, spec.seed, station.params.dt)
     n_max = round(spec.time_cap / station.params.dt)
     rows = np.zeros((n_max, len(SAMPLE_COLUMNS)))
-    x_, handle_, f_, fp_ = _vector("x"), _vector("handle"), _vector("f"), _vector("f_person")
-    vh_, vr_, vs_ = _vector("v_h"), _vector("v_r"), _vector("v_s")
-    xd_, ff_ = _vector("x_d"), _vector("f_field")
-    first_scalar = _COLUMN[SAMPLE_SCALARS[0]]
-    scalars_ = slice(first_scalar, first_scalar + len(SAMPLE_SCALARS))
-    first_factor = _COLUMN[FACTOR_COLUMNS[0]]
-    factors_ = slice(first_factor, first_factor + len(FACTOR_COLUMNS))
-    safe_ = _COLUMN["safety_ok"]
     target = spec.loops + 1e-3
-    progress, s_prev, status, n = 0.0, 0.0, "time cap", n_max
-    # The hot loop: ~15 slice writes into the preallocated row, nothing else allocated here.
+    counter = LoopCounter()
+    status, n = "time cap", n_max
     for k in range(n_max):
         state = station.state
         f = volunteer.force(station.t, state.x, state.xd)
         c = station.step(f)
-        state = station.state
-        row = rows[k]
-        row[0] = station.t
-        row[x_] = state.x
-        row[handle_] = state.x
-        row[f_] = state.f
-        row[fp_] = f
-        row[vh_] = c.v_h
-        row[vr_] = c.v_r
-        row[vs_] = c.v_s
-        row[xd_] = c.x_d
-        row[ff_] = c.f_field
-        row[scalars_] = (c.s_near, c.eta_h, c.eta_r, c.eta_s, c.eta_exec)
-        row[factors_] = c.factors_h + c.factors_r + c.factors_s + c.factors_exec
-        row[safe_] = state.safety_ok
-        step = c.s_near - s_prev
-        progress += step - round(step)
-        s_prev = c.s_near
-        if not state.safety_ok:
-            status, n = f"safety: {state.safety_message}", k + 1
+        station.record(c, f, station.state.x, rows[k])
+        if not station.state.safety_ok:
+            status, n = f"safety: {station.state.safety_message}", k + 1
             break
-        if progress >= target:
+        if counter.update(c.s_near) >= target:
             status, n = "complete", k + 1
             break
     return rows[:n], status, station
-
-
-def trace_from_rows(rows: np.ndarray) -> Trace:
-    """A `Trace` from recorded rows (N, len(SAMPLE_COLUMNS)) in SAMPLE_COLUMNS order."""
-    return Trace(
-        t=rows[:, 0],
-        x=rows[:, _vector("x")],
-        f=rows[:, _vector("f")],
-        v_h=rows[:, _vector("v_h")],
-        v_s=rows[:, _vector("v_s")],
-        eta_h=rows[:, _COLUMN["eta_h"]],
-        eta_r=rows[:, _COLUMN["eta_r"]],
-        eta_s=rows[:, _COLUMN["eta_s"]],
-        eta_exec=rows[:, _COLUMN["eta_exec"]],
-        factors={name: rows[:, _COLUMN[name]] for name in FACTOR_COLUMNS},
-    )
 
 
 def record_from_rows(
@@ -213,7 +165,7 @@ def record_from_rows(
     params: MetricParams,
 ) -> TrialRecord:
     """Metrics of recorded rows, and the decimated series the report plots."""
-    trace = trace_from_rows(rows)
+    trace = trace_from_samples(rows)
     metrics = trial_metrics(trace, path, params)
     analysed = np.zeros(len(rows))
     marks = [0, *loop_boundaries(path.progress(trace.x), params.loops)][params.discard :]
