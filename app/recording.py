@@ -198,6 +198,13 @@ class Recorder:
             db.execute("PRAGMA journal_mode=WAL")
             db.execute("PRAGMA synchronous=NORMAL")
             db.executescript(SCHEMA)
+            columns = [row[1] for row in db.execute("PRAGMA table_info(samples)")][2:]
+            if columns != list(SAMPLE_COLUMNS):
+                # Another version's samples: refuse to write rather than mix or alter them.
+                raise sqlite3.DatabaseError(
+                    "its samples table has other columns than this pbsc records; "
+                    "give another data folder"
+                )
             self._mark_interrupted(db)
             (last,) = db.execute("SELECT COALESCE(MAX(id), 0) FROM trials").fetchone()
         except sqlite3.Error:

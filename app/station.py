@@ -27,6 +27,7 @@ SAMPLE_COLUMNS = (
     *(f"{name}{axis}" for name in SAMPLE_VECTORS for axis in "xyz"),
     *SAMPLE_SCALARS,
     *FACTOR_COLUMNS,
+    *(f"q{i}" for i in range(1, 8)),
     "safety_ok",
 )
 """Columns of one recorded sample (samples.csv and the SQLite `samples` table), in order."""
@@ -156,9 +157,11 @@ class Station:
         out[_FACTORS] = (
             command.factors_h + command.factors_r + command.factors_s + command.factors_exec
         )
+        out[_JOINTS] = state.q
         out[-1] = state.safety_ok
 
 
 _VECTOR_SLICES = tuple(vector_columns(name) for name in SAMPLE_VECTORS)
 _SCALARS = slice(COLUMN[SAMPLE_SCALARS[0]], COLUMN[SAMPLE_SCALARS[-1]] + 1)
 _FACTORS = slice(COLUMN[FACTOR_COLUMNS[0]], COLUMN[FACTOR_COLUMNS[-1]] + 1)
+_JOINTS = slice(COLUMN["q1"], COLUMN["q7"] + 1)

@@ -61,6 +61,19 @@ def test_schema_is_exactly_the_studys(tmp_path):
     assert db.execute("PRAGMA journal_mode").fetchone() == ("wal",)
 
 
+def test_a_database_of_another_sample_layout_is_refused_and_left_untouched(tmp_path):
+    db_path = tmp_path / "old.sqlite3"
+    db = sqlite3.connect(db_path)
+    db.execute("CREATE TABLE samples(trial_id INTEGER, k INTEGER, t REAL)")
+    db.execute("INSERT INTO samples VALUES (1, 0, 0.5)")
+    db.commit()
+    db.close()
+    recorder = Recorder(db_path)
+    assert not recorder.ok and "other columns" in recorder.message
+    recorder.close()
+    assert sqlite3.connect(db_path).execute("SELECT * FROM samples").fetchall() == [(1, 0, 0.5)]
+
+
 def test_trial_rows_metrics_and_csv(tmp_path):
     recorder = Recorder(tmp_path / "db.sqlite3")
     trial_id = begin(recorder)
