@@ -15,6 +15,7 @@ SUBCOMMANDS = {
     "study": ("app.study", "run the paper's user study with simulated volunteers, or report"),
     "replay": ("controller.replay", "run a mode of the law open-loop over a recorded CSV"),
     "bench": ("app.bench", "time the law, the interface, the plant and the full loop"),
+    "soak": ("app.soak", "run concurrent volunteer-driven sessions for minutes and check them"),
 }
 
 
