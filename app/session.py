@@ -481,8 +481,9 @@ class Session:
             "eta_exec": etas[3],
             "factors": factors,
             "disagreement": _disagreement(v_h, v_s),
-            "safety_ok": state.safety_ok,
-            "safety_message": state.safety_message,
+            # The reflex itself, not the last sensed state: a recover shows at once.
+            "safety_ok": self.station.robot.reflex.ok,
+            "safety_message": self.station.robot.reflex.message,
             "rtf": self._rtf,
             "overruns": self._overruns,
             "dropped": self._dropped,

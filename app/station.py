@@ -105,6 +105,7 @@ class Station:
         self.law = make_law(mode, self.params, self.path)
         self.t = 0.0
         self.state = robot.sense()
+        self._last_x = self.state.x
         self.last: Command | None = None
 
     @property
@@ -122,14 +123,23 @@ class Station:
         self.law.reset()
         self.t = 0.0
         self.state = self.robot.sense()
+        self._last_x = self.state.x
         self.last = None
 
     def step(self, f_person: np.ndarray) -> Command:
         """One control period under the person's force f_person (N) on the forearm."""
         robot = self.robot
         robot.apply_person_force(f_person)
-        self.state = robot.sense()
-        command = self.law.step(self.state.x, self.state.f)
+        state = self.state = robot.sense()
+        if state.safety_ok:
+            x, f = state.x, state.f
+        else:
+            # A tripped reflex (a non-finite measurement among its causes) holds the robot; the
+            # law sees no force at the last position it was given, so it stays finite and
+            # comes to rest, ready for a recover.
+            x, f = self._last_x, _NO_FORCE
+        self._last_x = x
+        command = self.law.step(x, f)
         robot.command(command.v_s)
         self.t += self.params.dt
         self.last = command
@@ -161,6 +171,7 @@ class Station:
         out[-1] = state.safety_ok
 
 
+_NO_FORCE = np.zeros(3)
 _VECTOR_SLICES = tuple(vector_columns(name) for name in SAMPLE_VECTORS)
 _SCALARS = slice(COLUMN[SAMPLE_SCALARS[0]], COLUMN[SAMPLE_SCALARS[-1]] + 1)
 _FACTORS = slice(COLUMN[FACTOR_COLUMNS[0]], COLUMN[FACTOR_COLUMNS[-1]] + 1)
