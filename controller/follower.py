@@ -14,7 +14,7 @@ import numpy as np
 from controller.paths import Path
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class FollowerResult:
     s_near: float
     d: float

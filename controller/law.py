@@ -88,8 +88,8 @@ class Law(ABC):
     def step(self, x: Vec, f: Vec) -> Command:
         """One period: EE position x (m) and measured force f (N) in, the command record out."""
         p = self.params
-        xs = tuple(np.asarray(x, dtype=float).tolist())
-        fs = tuple(np.asarray(f, dtype=float).tolist())
+        xs = np.asarray(x, dtype=float).tolist()
+        fs = np.asarray(f, dtype=float).tolist()
         goal = follow(self.path, xs, p.dilation, p.rho_min)
         context = Context(self.v_prev, goal.tangent.tolist())
         v_h = self._human.step(fs)
@@ -147,14 +147,14 @@ class Shared(Law):
 
     def _execute(self, x, f, v_h, v_r, eta_h, eta_r, goal, context):
         p = self.params
-        raw = tuple(eta_r * r + eta_h * h for r, h in zip(v_r, v_h, strict=True))
+        (rx, ry, rz), (hx, hy, hz) = v_r, v_h
+        raw = (eta_r * rx + eta_h * hx, eta_r * ry + eta_h * hy, eta_r * rz + eta_h * hz)
         eta_s, factors_s = self.performance(raw, context)
         gate_open = not p.input_gate or norm(f) > p.input_threshold
-        gain = eta_s if gate_open else 0.0
         b = self._b
-        self._filtered = tuple(
-            b * y + (1.0 - b) * gain * v for y, v in zip(self._filtered, raw, strict=True)
-        )
+        k = (1.0 - b) * eta_s if gate_open else 0.0
+        (yx, yy, yz), (ax, ay, az) = self._filtered, raw
+        self._filtered = (b * yx + k * ax, b * yy + k * ay, b * yz + k * az)
         return saturate(self._filtered, p.v_max), eta_s, factors_s, ZERO
 
 

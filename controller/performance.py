@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from controller.vec import EPS, Vec, angle, norm
 
@@ -22,11 +22,16 @@ class Context:
     """The v_s sent at the previous step (after filter and saturation), m/s."""
     tangent: Vec
     """Unit tangent of the path at s_near, in the direction of travel."""
+    moving: bool = field(init=False)
+    """|v_prev| >= EPS: something was executed (once per step, not once per factor call)."""
+
+    def __post_init__(self) -> None:
+        self.moving = norm(self.v_prev) >= EPS
 
 
 def smoothness(v: Vec, context: Context, slope: float) -> float:
     """eq. (7): exp(-C_1 angle(v_prev, v)); 1 while nothing has been executed yet."""
-    if norm(context.v_prev) < EPS:
+    if not context.moving:
         return 1.0
     return math.exp(-slope * angle(context.v_prev, v))
 
@@ -45,16 +50,22 @@ class Performance:
 
     def __init__(self, factors: tuple[tuple[str, float, float], ...]) -> None:
         self.names = tuple(name for name, _, _ in factors)
-        self._terms = tuple((FACTORS[name], weight, slope) for name, weight, slope in factors)
-        self._total_weight = sum(weight for _, weight, _ in factors)
+        total = sum(weight for _, weight, _ in factors)
+        # weights normalised once: eta_k is then a plain weighted sum
+        self._terms = tuple(
+            (FACTORS[name], weight / total, slope) for name, weight, slope in factors
+        )
         self._zeros = (0.0,) * len(factors)
 
     def __call__(self, v: Vec, context: Context) -> tuple[float, tuple[float, ...]]:
         """(eta, each factor's eta) of command v; all zero for a zero command."""
         if norm(v) < EPS:
             return 0.0, self._zeros
-        etas = tuple([fn(v, context, slope) for fn, _, slope in self._terms])
+        etas = []
         total = 0.0
-        for (_, weight, _), eta in zip(self._terms, etas, strict=True):
+        for fn, weight, slope in self._terms:
+            eta = fn(v, context, slope)
+            etas.append(eta)
             total += weight * eta
-        return total / self._total_weight, etas
+        # a weighted mean of values in [0, 1]; min() only removes the last bit of rounding
+        return min(total, 1.0), tuple(etas)

@@ -4,6 +4,7 @@ Order per 1 ms control step: `apply_person_force(f)`; `s = sense()`; `v = law(s.
 `command(v)`.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ from robot.safety import Reflex, ReflexParams
 from robot.sensor import SensorParams
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class RobotState:
     """What `sense()` reports (world axes)."""
 
@@ -69,7 +70,7 @@ class Robot:
         """Set the person's force at the EE for this step (N, (3,)); a non-finite force is
         not applied and trips the reflex."""
         f = np.asarray(f, dtype=float)
-        if np.isfinite(f).all():
+        if all(map(math.isfinite, f.tolist())):
             self.plant.set_person_force(f)
         else:
             self.plant.set_person_force(self._zero[:3])
@@ -81,7 +82,7 @@ class Robot:
         qd = self.plant.qd
         kin = self.kinematics
         kin.update(q)
-        xd = kin.linear_jacobian @ qd
+        xd = kin.linear_jacobian.dot(qd)
         f = self.plant.measure_force()
         ok = self.reflex.check(f, xd)
         return RobotState(kin.position.copy(), xd, f, q, qd, ok, self.reflex.message)

@@ -40,8 +40,8 @@ class Reflex:
         """
         if not self.ok:
             return False
-        f = math.sqrt(float(force @ force))
-        s = math.sqrt(float(velocity @ velocity))
+        f = math.hypot(*force.tolist())
+        s = math.hypot(*velocity.tolist())
         if not math.isfinite(f):
             self.trip(f"non-finite force measurement {np.array2string(force)}")
         elif not math.isfinite(s):

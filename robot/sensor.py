@@ -56,8 +56,12 @@ class ForceSensor:
 
     def measure(self, force: np.ndarray) -> np.ndarray:
         """Advance one sample with the true external force (N, (3,)); return a new reading."""
-        self._state += self._alpha * (force - self._state)
-        reading = self._state + self._bias
+        state = self._state
+        if self._alpha == 1.0:
+            state[:] = force
+        else:
+            state += self._alpha * (force - state)
+        reading = state + self._bias
         if self.params.noise_std > 0.0:
             self._rng.standard_normal(out=self._noise)
             reading += self.params.noise_std * self._noise
