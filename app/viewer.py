@@ -116,6 +116,16 @@ def _densify(xy: np.ndarray, step: float = 5e-4) -> np.ndarray:
     return np.vstack([xy[start] + u[:, None] * (xy[start + 1] - xy[start]), xy[-1:]])
 
 
+def _range_table() -> str:
+    """Every law parameter's range and unit, as a markdown table shown under the inputs."""
+    rows = [
+        f"| {row['name']} | [{row['range'][0]:g}, {row['range'][1]:g}] | {row['unit']} |"
+        for row in LawParams.table()
+        if not isinstance(row["default"], bool)
+    ]
+    return "\n".join(["| parameter | range | unit |", "|---|---|---|", *rows])
+
+
 def _param_step(default: float, low: float) -> float:
     """Arrow step of a parameter's number input: a tenth of the finest order of magnitude of
     its default and its lower bound, so that either can be typed exactly."""
@@ -271,11 +281,12 @@ class _Tab:
             )
         with gui.add_folder("Law parameters", expand_by_default=False):
             gui.add_markdown(
-                "Hover a name for its meaning, unit and range. A value out of range is "
-                "refused with a message and the law keeps its last valid value."
+                "Hover a name for its meaning; the ranges are listed below. A value out of "
+                "range is refused with a message and the law keeps its last valid value."
             )
             self.param_error = gui.add_markdown("")
             self.params = {row["name"]: self._param_input(gui, row) for row in LawParams.table()}
+            gui.add_markdown(_range_table())
 
         @self.mode.on_update
         def _(event: viser.GuiEvent) -> None:
