@@ -12,9 +12,10 @@ import pytest
 
 from app import study
 from app.population import draw_population
+from app.recording import Recorder
 from app.report import PAPER_TABLE1, hypothesis_tests, trials_frame
-from app.station import SAMPLE_COLUMNS
 from app.study import TrialRecord, run_trials, simulate, study_specs, trial_seed
+from controller import LawParams, path_from_dict
 from controller.params import MODES
 
 REQUIRED_METRICS = ("eta_exec", "eta_s", "rmspe", "force", "disagreement", "intervention_level",
@@ -146,26 +147,13 @@ def test_hypotheses_use_anova_rm_and_brown_forsythe_with_their_numbers():
 
 
 def _write_db(file, trials: list[tuple[str, str, str, str, np.ndarray, dict]]) -> None:
-    con = sqlite3.connect(file)
-    con.execute(
-        "CREATE TABLE trials(id INTEGER PRIMARY KEY, session_id TEXT, volunteer_id TEXT, "
-        "hand TEXT, mode TEXT, started_at REAL, ended_at REAL, status TEXT, params_json TEXT, "
-        "path_json TEXT, metrics_json TEXT)"
-    )
-    columns = ", ".join(f'"{c}" REAL' for c in SAMPLE_COLUMNS)
-    con.execute(f"CREATE TABLE samples(trial_id INTEGER, k INTEGER, {columns})")
-    for i, (vid, hand, mode, status, rows, path) in enumerate(trials, start=1):
-        con.execute(
-            "INSERT INTO trials VALUES (?, 's1', ?, ?, ?, 0, 1, ?, '{}', ?, '{}')",
-            (i, vid, hand, mode, status, json.dumps(path)),
-        )
-        marks = ", ".join("?" * (len(SAMPLE_COLUMNS) + 2))
-        con.executemany(
-            f"INSERT INTO samples VALUES ({marks})",
-            [(i, k, *row) for k, row in enumerate(rows.tolist())],
-        )
-    con.commit()
-    con.close()
+    """Record trials through the live app's own recorder."""
+    recorder = Recorder(file)
+    for vid, hand, mode, status, rows, path in trials:
+        trial_id = recorder.begin_trial("s1", vid, hand, mode, LawParams().as_dict(), path)
+        recorder.append(trial_id, rows)
+        recorder.end_trial(trial_id, status, path_from_dict(path))
+    recorder.close()
 
 
 def test_the_report_from_the_live_apps_sqlite_recomputes_metrics_and_names_what_is_missing(
