@@ -11,7 +11,15 @@ The feedback display (the study's screen): `/feedback?session=ID` serves web_ass
 its script opens `/ws/sessions/{id}`, which sends a `hello` message (the path, the trail, the
 handle's reach) and then a `state` message every WS_PERIOD; the page sends
 `{"type": "handle", "x": .., "y": ..}` (world m in the circle's plane) while dragging and
-`{"type": "release"}` on pointer up. A bad message gets an `error` message back.
+`{"type": "release"}` on pointer up. A bad message gets an `error` message back; a burst of
+handle messages is applied at most once per HANDLE_PERIOD (the latest wins); a message larger
+than WS_MAX_BYTES closes the connection (1009, by uvicorn's `ws_max_size`, set by app.demo).
+
+Access: with a `token`, every request but the static assets and the API docs must carry it
+(`Authorization: Bearer TOKEN` or `?token=TOKEN`), else 401, a WebSocket handshake included
+(`TokenGuard`). No request parameter reaches a filesystem path: the page and the assets are
+served from the fixed folder web_assets/ (Starlette's StaticFiles refuses paths out of it),
+session ids are only looked up in the manager and trial ids are integers.
 """
 
 from __future__ import annotations
@@ -19,15 +27,26 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import secrets
 from pathlib import Path as FilePath
 from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import FastAPI, HTTPException, Path, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, StreamingResponse
+from fastapi.responses import (
+    FileResponse,
+    JSONResponse,
+    RedirectResponse,
+    Response,
+    StreamingResponse,
+)
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import HTTPConnection
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from app.recording import Recorder, RecordingUnavailable, finite_or_none
 from app.session import (
@@ -48,13 +67,26 @@ WS_KEYS = (
     "trial_id", "loops", "loop_count", "trial_time", "safety_ok", "safety_message", "rtf",
 )  # fmt: skip
 """Snapshot keys in each `state` message of the feedback WebSocket."""
+WS_MAX_BYTES = 4096
+"""Largest message (bytes) the feedback WebSocket takes; a handle message is ~50 bytes."""
+HANDLE_PERIOD = 1 / 120
+"""Seconds between two handle commands from one feedback WebSocket, at most: above a pointer's
+event rate (browsers send pointer moves once per display frame, 60-120 Hz)."""
+OPEN_PATHS = frozenset({"/", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json"})
+"""Paths served without the token: the API docs and the schema, which hold no data."""
+OPEN_PREFIX = "/assets/"
+"""The page's static script and style (files of this repository), served without the token."""
+TOKEN_REFUSED = (
+    "token: missing or wrong; send the server's access token as `Authorization: Bearer TOKEN` "
+    "or `?token=TOKEN`"
+)
 
 Mode = Literal["standalone", "shared", "impedance"]
 Hand = Literal["dominant", "non-dominant"]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Position = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 SessionId = Annotated[str, Path(min_length=1, max_length=64, description="session id")]
-TrialId = Annotated[int, Path(ge=1, description="trial id")]
+TrialId = Annotated[int, Path(ge=1, le=2**63 - 1, description="trial id (SQLite integer)")]
 
 
 class Body(BaseModel):
@@ -109,6 +141,33 @@ class AutopilotBody(Body):
     on: bool = Field(description="a simulated volunteer pushes the forearm instead of the handle")
 
 
+class FieldProblem(BaseModel):
+    field: str = Field(description="where: body.params.v_max, path.session_id, ...")
+    message: str
+    type: str
+
+
+class Problem(BaseModel):
+    """A refused request (every 4xx and 503)."""
+
+    detail: str = Field(description="what is wrong, naming the field")
+    errors: list[FieldProblem] | None = Field(None, description="422 only: each invalid field")
+
+
+PROBLEMS = {
+    401: "the access token is missing or wrong",
+    404: "no such session or trial",
+    409: "refused in the session's current state (a trial is running, or none is)",
+    422: "invalid input (a wrong type, a non-finite number, a value out of range, bad JSON)",
+    503: "the server is full, or the database cannot be read",
+}
+
+
+def _problems(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI `responses` for these refusal status codes."""
+    return {code: {"model": Problem, "description": PROBLEMS[code]} for code in codes}
+
+
 class SessionSummary(BaseModel):
     id: str
     kind: str
@@ -160,7 +219,11 @@ class SessionState(BaseModel):
     overruns: int = Field(description="steps started more than one period late")
     dropped: int = Field(description="steps given up when the loop fell too far behind")
     late_max_ms: float = Field(description="largest step lateness over the last 0.5 s (ms)")
+    late_p50_ms: float = Field(description="median step lateness since start or reset (ms)")
+    late_p99_ms: float = Field(description="99th percentile of the step lateness (ms)")
+    late_peak_ms: float = Field(description="largest step lateness since start or reset (ms)")
     steps: int
+    wall_time: float = Field(description="wall time since the loop started (s)")
     recording: bool
     recording_message: str
     closed: bool
@@ -195,15 +258,58 @@ def _location(location: tuple) -> str:
     return ".".join(str(part) for part in location)
 
 
-def create_app(manager: SessionManager, recorder: Recorder) -> FastAPI:
-    """The app over `manager`'s sessions and `recorder`'s database."""
+class TokenGuard:
+    """ASGI middleware: a request (HTTP or WebSocket) must carry `token`, as
+    `Authorization: Bearer TOKEN` or a `token` query parameter, unless its path is in
+    OPEN_PATHS or under OPEN_PREFIX. A refused request gets 401 naming the field; a refused
+    WebSocket handshake gets the same 401 response (or, from a server without the ASGI denial
+    response extension, a close with 1008). Comparison is constant-time."""
+
+    def __init__(self, app: ASGIApp, token: str) -> None:
+        self.app = app
+        self._token = token.encode()
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] not in ("http", "websocket") or self._allowed(HTTPConnection(scope)):
+            await self.app(scope, receive, send)
+            return
+        refusal = JSONResponse(
+            {"detail": TOKEN_REFUSED}, status_code=401, headers={"WWW-Authenticate": "Bearer"}
+        )
+        if scope["type"] == "http":
+            await refusal(scope, receive, send)
+            return
+        websocket = WebSocket(scope, receive, send)
+        if "websocket.http.response" in scope.get("extensions", {}):
+            await websocket.send_denial_response(refusal)
+        else:
+            await websocket.close(code=1008, reason="token: missing or wrong")
+
+    def _allowed(self, request: HTTPConnection) -> bool:
+        path = request.url.path
+        if path in OPEN_PATHS or path.startswith(OPEN_PREFIX):
+            return True
+        scheme, _, credentials = request.headers.get("authorization", "").partition(" ")
+        given = [request.query_params.get("token")]
+        if scheme.lower() == "bearer":
+            given.append(credentials.strip())
+        # Bytes: compare_digest refuses str with non-ASCII characters.
+        return any(secrets.compare_digest(value.encode(), self._token) for value in given if value)
+
+
+def create_app(manager: SessionManager, recorder: Recorder, token: str | None = None) -> FastAPI:
+    """The app over `manager`'s sessions and `recorder`'s database; with `token`, every request
+    but the assets and the docs must carry it (`TokenGuard`)."""
     app = FastAPI(
         title="pbsc live",
         description="Performance-based shared control on a simulated FR3: live sessions, "
         "their trials and the study's feedback display.",
         version="0.1.0",
+        responses=_problems(401) if token is not None else None,
     )
     app.mount("/assets", StaticFiles(directory=WEB_ASSETS), name="assets")
+    if token is not None:
+        app.add_middleware(TokenGuard, token=token)
 
     @app.exception_handler(RequestValidationError)
     async def invalid(request: Request, error: RequestValidationError) -> JSONResponse:
@@ -214,6 +320,18 @@ def create_app(manager: SessionManager, recorder: Recorder) -> FastAPI:
         ]
         detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
         return JSONResponse({"detail": detail, "errors": errors}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def refused(request: Request, error: StarletteHTTPException) -> Response:
+        if error.status_code != 400:
+            return await http_exception_handler(request, error)
+        # FastAPI's only 400 here: a body it could not decode (not UTF-8); a 422 as bad JSON.
+        message = "could not be decoded as UTF-8 JSON"
+        return JSONResponse(
+            {"detail": f"body: {message}",
+             "errors": [{"field": "body", "message": message, "type": "body_undecodable"}]},
+            status_code=422,
+        )  # fmt: skip
 
     def session_or_404(session_id: str) -> Session:
         try:
@@ -237,7 +355,10 @@ def create_app(manager: SessionManager, recorder: Recorder) -> FastAPI:
     def list_sessions() -> list[SessionSummary]:
         return [_summary(s) for s in manager.list()]
 
-    @app.post("/api/sessions", status_code=201, summary="create a headless session")
+    @app.post(
+        "/api/sessions", status_code=201, summary="create a headless session",
+        responses=_problems(422, 503),
+    )  # fmt: skip
     def create_session(body: CreateSession | None = None) -> SessionState:
         body = body or CreateSession()
         try:
@@ -252,14 +373,20 @@ def create_app(manager: SessionManager, recorder: Recorder) -> FastAPI:
             session.set_autopilot(True)
         return _state(session)
 
-    @app.get("/api/sessions/{session_id}/state", summary="latest state of a session")
+    @app.get(
+        "/api/sessions/{session_id}/state", summary="latest state of a session",
+        responses=_problems(404, 422),
+    )  # fmt: skip
     def get_state(
         session_id: SessionId,
         trail: Annotated[bool, Query(description="include the EE trail")] = False,
     ) -> SessionState:
         return _state(session_or_404(session_id), trail)
 
-    @app.post("/api/sessions/{session_id}/mode", summary="switch the mode (not during a trial)")
+    @app.post(
+        "/api/sessions/{session_id}/mode", summary="switch the mode (not during a trial)",
+        responses=_problems(404, 409, 422),
+    )  # fmt: skip
     def set_mode(session_id: SessionId, body: ModeBody) -> SessionState:
         session = session_or_404(session_id)
         try:
@@ -268,7 +395,10 @@ def create_app(manager: SessionManager, recorder: Recorder) -> FastAPI:
             raise HTTPException(409, f"mode: {error}") from None
         return _state(session)
 
-    @app.post("/api/sessions/{session_id}/params", summary="change law parameters")
+    @app.post(
+        "/api/sessions/{session_id}/params", summary="change law parameters",
+        responses=_problems(404, 409, 422),
+    )  # fmt: skip
     def set_params(session_id: SessionId, body: ParamsBody) -> SessionState:
         session = session_or_404(session_id)
         try:
@@ -279,7 +409,10 @@ def create_app(manager: SessionManager, recorder: Recorder) -> FastAPI:
             raise HTTPException(409, f"params: {error}") from None
         return _state(session)
 
-    @app.post("/api/sessions/{session_id}/handle", summary="move or release the hand handle")
+    @app.post(
+        "/api/sessions/{session_id}/handle", summary="move or release the hand handle",
+        responses=_problems(404, 422),
+    )  # fmt: skip
     def set_handle(session_id: SessionId, body: HandleBody) -> SessionState:
         session = session_or_404(session_id)
         if body.release:
@@ -291,7 +424,10 @@ def create_app(manager: SessionManager, recorder: Recorder) -> FastAPI:
                 raise HTTPException(422, f"position: {error}") from None
         return _state(session)
 
-    @app.post("/api/sessions/{session_id}/trial", summary="start or stop a trial")
+    @app.post(
+        "/api/sessions/{session_id}/trial", summary="start or stop a trial",
+        responses=_problems(404, 409, 422),
+    )  # fmt: skip
     def trial(session_id: SessionId, body: TrialBody) -> SessionState:
         session = session_or_404(session_id)
         try:
@@ -303,25 +439,37 @@ def create_app(manager: SessionManager, recorder: Recorder) -> FastAPI:
             raise HTTPException(409, f"action: {error}") from None
         return _state(session)
 
-    @app.post("/api/sessions/{session_id}/autopilot", summary="switch the simulated volunteer")
+    @app.post(
+        "/api/sessions/{session_id}/autopilot", summary="switch the simulated volunteer",
+        responses=_problems(404, 422),
+    )  # fmt: skip
     def autopilot(session_id: SessionId, body: AutopilotBody) -> SessionState:
         session = session_or_404(session_id)
         session.set_autopilot(body.on)
         return _state(session)
 
-    @app.post("/api/sessions/{session_id}/recover", summary="leave the safety error state")
+    @app.post(
+        "/api/sessions/{session_id}/recover", summary="leave the safety error state",
+        responses=_problems(404, 422),
+    )  # fmt: skip
     def recover(session_id: SessionId) -> SessionState:
         session = session_or_404(session_id)
         session.recover()
         return _state(session)
 
-    @app.post("/api/sessions/{session_id}/reset", summary="robot home, law at rest")
+    @app.post(
+        "/api/sessions/{session_id}/reset", summary="robot home, law at rest",
+        responses=_problems(404, 422),
+    )  # fmt: skip
     def reset(session_id: SessionId) -> SessionState:
         session = session_or_404(session_id)
         session.reset()
         return _state(session)
 
-    @app.delete("/api/sessions/{session_id}", status_code=204, summary="end a session")
+    @app.delete(
+        "/api/sessions/{session_id}", status_code=204, summary="end a session",
+        responses=_problems(404, 422),
+    )  # fmt: skip
     def delete_session(session_id: SessionId) -> None:
         session_or_404(session_id).close()
 
@@ -331,11 +479,17 @@ def create_app(manager: SessionManager, recorder: Recorder) -> FastAPI:
         except RecordingUnavailable as error:
             raise HTTPException(503, str(error)) from None
 
-    @app.get("/api/trials", summary="recorded trials, newest first (metadata and metrics)")
+    @app.get(
+        "/api/trials", summary="recorded trials, newest first (metadata and metrics)",
+        responses=_problems(503),
+    )  # fmt: skip
     def list_trials() -> list[dict[str, Any]]:
         return read(recorder.trials)
 
-    @app.get("/api/trials/{trial_id}", summary="a trial's metadata, metrics and sample count")
+    @app.get(
+        "/api/trials/{trial_id}", summary="a trial's metadata, metrics and sample count",
+        responses=_problems(404, 422, 503),
+    )  # fmt: skip
     def get_trial(trial_id: TrialId) -> dict[str, Any]:
         found = read(recorder.trial, trial_id)
         if found is None:
@@ -346,6 +500,7 @@ def create_app(manager: SessionManager, recorder: Recorder) -> FastAPI:
         "/api/trials/{trial_id}/samples.csv",
         summary="a trial's samples as CSV (columns app.station.SAMPLE_COLUMNS)",
         response_class=StreamingResponse,
+        responses=_problems(404, 422, 503),
     )
     def samples_csv(trial_id: TrialId) -> StreamingResponse:
         if read(recorder.trial, trial_id) is None:
@@ -375,21 +530,26 @@ def create_app(manager: SessionManager, recorder: Recorder) -> FastAPI:
                 "trail": _jsonable(snapshot["trail"]),
             }
         )
-        sender = asyncio.create_task(_send_states(websocket, session))
+        commands = _Commands(session, websocket)
+        tasks = [
+            asyncio.create_task(_send_states(websocket, session)),
+            asyncio.create_task(commands.run()),
+        ]
         try:
             while True:
-                text = await websocket.receive_text()
                 try:
-                    message = json.loads(text)
-                except ValueError:
-                    message = None
-                problem = _apply_message(session, message)
-                if problem is not None:
-                    await websocket.send_json({"type": "error", "message": problem})
+                    commands.put(_decode(await websocket.receive()))
+                except BadMessage as problem:
+                    await websocket.send_json({"type": "error", "message": str(problem)})
+                # A burst of queued messages would otherwise hold the event loop, and the
+                # other sockets' states, until it is all read.
+                await asyncio.sleep(0)
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:
-            sender.cancel()
+            for task in tasks:
+                task.cancel()
+            # Whatever the page sent last, a closed page (a tab closed mid-drag) lets go.
             if not session.closed:
                 session.release_handle()
 
@@ -411,25 +571,87 @@ async def _send_states(websocket: WebSocket, session: Session) -> None:
         pass
 
 
-def _apply_message(session: Session, message: Any) -> str | None:
-    """Apply one message from the feedback page; the problem with it, or None."""
-    if not isinstance(message, dict):
-        return "a message must be a JSON object"
-    kind = message.get("type")
-    if kind == "release":
-        session.release_handle()
-        return None
-    if kind != "handle":
-        return f"type: unknown message type {kind!r}; expected 'handle' or 'release'"
-    for key in ("x", "y"):
-        value = message.get(key)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            return f"{key}: must be a number (m), got {value!r}"
-        if not math.isfinite(value):
-            return f"{key}: must be finite, got {value!r}"
-    plane_z = float(session.path.center[2])
+class BadMessage(ValueError):
+    """A message from the feedback page that is refused; the text says why, naming the field."""
+
+
+def _decode(event: dict[str, Any]) -> Any:
+    """The JSON value of a received WebSocket event; BadMessage if it is not JSON text,
+    WebSocketDisconnect if the page went away."""
+    if event["type"] == "websocket.disconnect":
+        raise WebSocketDisconnect(event.get("code", 1000), event.get("reason"))
+    text = event.get("text")
+    if text is None:
+        raise BadMessage("a message must be a JSON text frame, not binary")
     try:
-        session.set_handle((float(message["x"]), float(message["y"]), plane_z))
-    except SessionError as error:
-        return f"position: {error}"
-    return None
+        return json.loads(text)
+    # RecursionError: deeply nested arrays, which fit in WS_MAX_BYTES.
+    except (ValueError, RecursionError):
+        raise BadMessage("a message must be a JSON object") from None
+
+
+class _Commands:
+    """The handle commands of one feedback WebSocket: the latest one waits here and `run`
+    applies it, at most one per HANDLE_PERIOD, so a flood of handle messages costs the session
+    (its lock and a snapshot per command) no more than a pointer does; the last one always
+    lands."""
+
+    def __init__(self, session: Session, websocket: WebSocket) -> None:
+        self.session = session
+        self.websocket = websocket
+        self._latest: tuple[float, float] | None = None
+        """(x, y) of the handle, or None for a release."""
+        self._ready = asyncio.Event()
+
+    def put(self, message: Any) -> None:
+        """Take one decoded message from the page; BadMessage if it is not a command."""
+        if not isinstance(message, dict):
+            raise BadMessage("a message must be a JSON object")
+        kind = message.get("type")
+        if kind == "release":
+            self._latest = None
+        elif kind == "handle":
+            position = []
+            for key in ("x", "y"):
+                value = message.get(key)
+                if isinstance(value, bool) or not isinstance(value, int | float):
+                    raise BadMessage(f"{key}: must be a number (m), got {_short(value)}")
+                try:
+                    number = float(value)
+                except OverflowError:  # an integer of hundreds of digits
+                    number = math.inf
+                if not math.isfinite(number):
+                    raise BadMessage(f"{key}: must be finite, got {_short(value)}")
+                position.append(number)
+            self._latest = (position[0], position[1])
+        else:
+            raise BadMessage(
+                f"type: unknown message type {_short(kind)}; expected 'handle' or 'release'"
+            )
+        self._ready.set()
+
+    async def run(self) -> None:
+        """Apply the latest command whenever there is one, then wait HANDLE_PERIOD."""
+        plane_z = float(self.session.path.center[2])
+        try:
+            while True:
+                await self._ready.wait()
+                self._ready.clear()
+                if self._latest is None:
+                    self.session.release_handle()
+                else:
+                    try:
+                        self.session.set_handle((*self._latest, plane_z))
+                    except SessionError as error:
+                        await self.websocket.send_json(
+                            {"type": "error", "message": f"position: {error}"}
+                        )
+                await asyncio.sleep(HANDLE_PERIOD)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+
+
+def _short(value: Any, limit: int = 40) -> str:
+    """repr of a received value, cut to `limit` characters (an error message echoes it)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[: limit - 3]}..."

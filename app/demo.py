@@ -3,6 +3,11 @@
     pbsc demo                      # Viser on http://127.0.0.1:8080, REST on http://127.0.0.1:8000
     pbsc demo --data /tmp/study --max-sessions 2 --model menagerie
     pbsc demo --no-viewer          # REST, feedback page and headless sessions only
+    pbsc demo --host 0.0.0.0       # reachable from other machines: a token is generated
+
+Bound to another address than loopback, the REST API, the feedback WebSocket and the feedback
+page require an access token (`--token`, or one generated and printed), given as
+`Authorization: Bearer TOKEN` or `?token=TOKEN`; `--token` on loopback requires it there too.
 
 Every browser tab on the Viser server gets its own session (robot, 1 kHz loop, trial). Trials go
 to DATA/pbsc.sqlite3. Ctrl-C (SIGINT) or SIGTERM stops it: sessions end (running trials
@@ -12,13 +17,16 @@ to DATA/pbsc.sqlite3. Ctrl-C (SIGINT) or SIGTERM stops it: sessions end (running
 from __future__ import annotations
 
 import argparse
+import ipaddress
+import secrets
 import signal
 import threading
 from pathlib import Path
+from urllib.parse import quote
 
 import uvicorn
 
-from app.api import create_app
+from app.api import WS_MAX_BYTES, create_app
 from app.recording import Recorder
 from app.session import SessionManager
 
@@ -41,6 +49,46 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-viewer", action="store_true", help="no Viser server: REST and feedback page only"
     )
+    parser.add_argument(
+        "--token",
+        help="access token of REST, the WebSocket and the feedback page (required whenever "
+        "given; off loopback one is generated if not given)",
+    )
+
+
+def is_loopback(host: str) -> bool:
+    """Whether `host` is only reachable from this machine (127.0.0.0/8, ::1, localhost)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name
+        return False
+
+
+def access(host: str, token: str | None) -> tuple[str | None, list[str]]:
+    """The token the servers on `host` require given `--token token` (None: no token), and the
+    lines to print about it. On loopback only an explicit token is required; on any other
+    address one always is, generated (`secrets.token_urlsafe`) and printed if not given, and a
+    warning says what is exposed."""
+    lines = []
+    generated = False
+    if not is_loopback(host):
+        lines.append(
+            f"WARNING: bound to {host}, so reachable from other machines. REST, the feedback "
+            "WebSocket and the feedback page require the access token; the 3-D view (Viser), "
+            "unless --no-viewer, has no access control and its GUI shows the token in its "
+            "feedback link."
+        )
+        if token is None:
+            token = secrets.token_urlsafe(24)
+            generated = True
+    if token is not None:
+        shown = token if generated else "the one given with --token"
+        lines.append(
+            f"access token: {shown}  (send `Authorization: Bearer TOKEN` or add ?token=TOKEN)"
+        )
+    return token, lines
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,14 +100,18 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.max_sessions <= 64:
         print(f"--max-sessions = {args.max_sessions} is out of range [1, 64]")
         return 2
+    if args.token is not None and not args.token.strip():
+        print("--token is empty")
+        return 2
+    token, access_lines = access(args.host, args.token)
     recorder = Recorder(args.data / DB_NAME)
     print(recorder.message)
     manager = SessionManager(args.max_sessions, recorder, model=args.model)
     server = uvicorn.Server(
         uvicorn.Config(
-            create_app(manager, recorder), host=args.host, port=args.api_port,
+            create_app(manager, recorder, token), host=args.host, port=args.api_port,
             log_level="warning", ws_ping_interval=5.0, ws_ping_timeout=5.0,
-            timeout_graceful_shutdown=2,
+            ws_max_size=WS_MAX_BYTES, timeout_graceful_shutdown=2,
         )
     )  # fmt: skip
     stop = threading.Event()
@@ -76,14 +128,19 @@ def run(args: argparse.Namespace) -> int:
         status = 1
     else:
         api_url = f"http://{args.host}:{args.api_port}"
+        feedback_url = f"{api_url}/feedback"
+        if token is not None:
+            feedback_url += f"?token={quote(token, safe='')}"
         if not args.no_viewer:
             # Imported here: `--no-viewer` runs without loading Viser.
             from app.viewer import Viewer
 
-            viewer = Viewer(manager, args.host, args.viser_port, f"{api_url}/feedback")
+            viewer = Viewer(manager, args.host, args.viser_port, feedback_url)
             viewer.start()
             print(f"3-D view and GUI:          http://{args.host}:{args.viser_port}")
         print(f"feedback page and REST:    {api_url}  (API docs: {api_url}/docs)")
+        for line in access_lines:
+            print(line)
         print("Ctrl-C stops.", flush=True)
         while not stop.is_set() and api_thread.is_alive():
             stop.wait(0.5)

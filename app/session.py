@@ -17,7 +17,7 @@ The API the viewer (app.viewer) and the REST server (app.api) use; it is kept st
     session.set_params(**changes)   # validated by LawParams (not during a trial)
     session.start_trial(volunteer_id, hand) -> trial id   # hand "dominant" | "non-dominant"
     session.stop_trial()        # status 'stopped'; a trial also ends itself after 4 loops
-    session.reset()             # robot home, law at rest (stops a running trial)
+    session.reset()             # robot home, law at rest, loop statistics from zero (stops a trial)
     session.recover()           # leave the safety reflex's error state
     session.set_autopilot(on)   # a simulated volunteer pushes instead of the handle
     session.snapshot() -> dict  # latest state, published every ~15 ms; see SNAPSHOT_KEYS
@@ -34,8 +34,11 @@ browser or on the disk: views read `snapshot()`, and a running trial's rows go i
 
 from __future__ import annotations
 
+import functools
+import gc
 import math
 import secrets
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -77,7 +80,14 @@ MAX_LAG = 0.1
 MAX_BURST = 20
 """Steps run back to back at most before the loop publishes and checks for a stop."""
 RTF_WINDOW = 0.5
-"""Wall time (s) over which the real-time factor and the step lateness are measured."""
+"""Wall time (s) over which the real-time factor and the largest step lateness are measured."""
+LATE_BIN = 1e-4
+LATE_BINS = 1000
+"""The lateness histogram: LATE_BINS bins of LATE_BIN s (0 to 100 ms) and one overflow bin."""
+SWITCH_INTERVAL = 5e-4
+"""CPython's GIL switch interval (s) once a session runs, instead of its default 5 ms: a thread
+busy in Python (another loop catching up, the recorder, a request) is made to pass the GIL on
+after this long, so a loop that wakes up on time waits at most about this much for it."""
 HANDLE_REACH = 0.3
 """Largest distance (m) of the hand handle from the circle's centre."""
 
@@ -86,8 +96,9 @@ SNAPSHOT_KEYS = (
     "trial_status", "trial_id", "volunteer_id", "hand", "loops", "loop_count", "trial_time",
     "metrics", "t", "q", "x", "handle", "handle_active", "f_person", "f", "v_h", "v_r", "v_s",
     "x_d", "rho", "s_near", "eta_h", "eta_r", "eta_s", "eta_exec", "factors", "disagreement",
-    "safety_ok", "safety_message", "rtf", "overruns", "dropped", "late_max_ms", "steps",
-    "trail", "recording", "recording_message", "closed",
+    "safety_ok", "safety_message", "rtf", "overruns", "dropped", "late_max_ms", "late_p50_ms",
+    "late_p99_ms", "late_peak_ms", "steps", "wall_time", "trail", "recording",
+    "recording_message", "closed",
 )  # fmt: skip
 """Keys of `Session.snapshot()`:
 
@@ -107,7 +118,12 @@ disagreement: 100 angle(v_h, v_s) / pi (%), None if either is zero.
 safety_ok, safety_message: the reflex. rtf: simulated time over wall time over the last 0.5 s;
 overruns: steps started more than a period late (total); dropped: steps given up when the loop
 fell MAX_LAG behind (total); late_max_ms: largest step lateness over the last 0.5 s (ms);
-steps: steps run. trail: np.ndarray (N, 3), oldest first, the EE at 50 Hz over the last 10 s.
+late_p50_ms, late_p99_ms, late_peak_ms: median, 99th percentile (upper edge of its 0.1 ms bin)
+and largest step lateness since the session started or its last reset() (ms), updated every
+0.5 s; overruns and dropped also count from the last reset().
+steps: steps run; wall_time: wall time (s) since the loop started, when the snapshot was built
+(the real-time factor over any span is its steps times dt over its wall_time).
+trail: np.ndarray (N, 3), oldest first, the EE at 50 Hz over the last 10 s.
 recording, recording_message: whether trials are being written to SQLite, and why not.
 closed: True once the session has ended.
 """
@@ -177,6 +193,12 @@ class Session:
         self._dropped = 0
         self._rtf = 1.0
         self._late_max = 0.0
+        self._late_hist = np.zeros(LATE_BINS + 1, dtype=np.int64)
+        """Steps by step-start lateness (LATE_BIN s bins, the last one >= LATE_BINS bins)."""
+        self._late_p50 = self._late_p99 = self._late_peak = 0.0
+        self._restart_stats = False
+        """Set by reset(); the loop thread, the statistics' only writer, then zeroes them."""
+        self._loop_start = time.perf_counter()
         self._trail = np.repeat(self.station.state.x[None, :], TRAIL_LENGTH, axis=0)
         self._trail_next = 0
         self._trail_count = 1
@@ -272,8 +294,10 @@ class Session:
             self._publish()
 
     def reset(self) -> None:
-        """Robot home, law at rest, handle released; a running trial is stopped."""
+        """Robot home, law at rest, handle released; a running trial is stopped. The loop's
+        statistics (overruns, dropped, lateness) start again from its next step."""
         with self._lock:
+            self._restart_stats = True
             if self._trial_status == "running":
                 self._end_trial("stopped")
             self._handle = None
@@ -386,11 +410,18 @@ class Session:
         """Hold 1 ms periods against the wall clock; catch up in bursts when late."""
         period = self.station.params.dt
         clock = time.perf_counter
-        deadline = clock()
+        deadline = self._loop_start = clock()
+        late_hist, bins_per_s = self._late_hist, 1.0 / LATE_BIN
         window_start, window_steps, late_max = deadline, 0, 0.0
         last_publish = deadline
         while not self._stop.is_set():
             now = clock()
+            if self._restart_stats:
+                self._restart_stats = False
+                late_hist[:] = 0
+                self._overruns = self._dropped = 0
+                self._late_p50 = self._late_p99 = self._late_peak = 0.0
+                window_start, window_steps, late_max = now, 0, 0.0
             if now < deadline:
                 time.sleep(deadline - now)
                 continue
@@ -406,6 +437,7 @@ class Session:
                 if late > period:
                     self._overruns += 1
                 late_max = max(late_max, late)
+                late_hist[min(int(late * bins_per_s), LATE_BINS)] += 1
                 with self._lock:
                     self._step()
                 window_steps += 1
@@ -414,11 +446,20 @@ class Session:
             if now - window_start >= RTF_WINDOW:
                 self._rtf = window_steps * period / (now - window_start)
                 self._late_max = late_max
+                self._update_lateness(late_max)
                 window_start, window_steps, late_max = now, 0, 0.0
             if now - last_publish >= PUBLISH_PERIOD:
                 with self._lock:
                     self._publish()
                 last_publish = now
+
+    def _update_lateness(self, window_max: float) -> None:
+        """Percentiles of the lateness histogram (every RTF_WINDOW, not every step)."""
+        counts = np.cumsum(self._late_hist)
+        if counts[-1]:
+            p50, p99 = np.searchsorted(counts, (0.5 * counts[-1], 0.99 * counts[-1]))
+            self._late_p50, self._late_p99 = (p50 + 1) * LATE_BIN, (p99 + 1) * LATE_BIN
+        self._late_peak = max(self._late_peak, window_max)
 
     def _publish(self) -> None:
         """Build the snapshot (under the lock): copies only, every ~15 ms, not every step."""
@@ -488,7 +529,11 @@ class Session:
             "overruns": self._overruns,
             "dropped": self._dropped,
             "late_max_ms": 1e3 * self._late_max,
+            "late_p50_ms": 1e3 * self._late_p50,
+            "late_p99_ms": 1e3 * self._late_p99,
+            "late_peak_ms": 1e3 * self._late_peak,
             "steps": self._steps,
+            "wall_time": time.perf_counter() - self._loop_start,
             "trail": self._trail[order],
             "recording": self.recorder.ok,
             "recording_message": self.recorder.message,
@@ -503,6 +548,16 @@ def _disagreement(v_h: np.ndarray, v_s: np.ndarray) -> float | None:
         return None
     angle = math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
     return 100.0 * angle / math.pi
+
+
+@functools.cache
+def _tune_interpreter() -> None:
+    """Once per process, before its first session: the GIL switch interval to SWITCH_INTERVAL,
+    and `gc.freeze()` of every object alive then (the imported modules, the servers), so that the
+    cyclic collector's full passes, which hold the GIL throughout, scan only what came later:
+    ~1 ms instead of ~70 ms with Viser and FastAPI loaded, on the 2-core machine."""
+    sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
+    gc.freeze()
 
 
 class SessionManager:
@@ -526,6 +581,7 @@ class SessionManager:
             raise SessionError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
         if mode not in MODES:
             raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+        _tune_interpreter()
         with self._lock:
             if len(self._sessions) + self._reserved >= self.cap:
                 raise ServerFull(

@@ -214,7 +214,8 @@ class _Tab:
         self.ended = False
         with client.atomic():
             self.scene = SessionScene(client.scene, model, session.path, self._on_drag)
-            self._build_gui(client.gui, f"{feedback}?session={session.id}")
+            joiner = "&" if "?" in feedback else "?"  # the URL may carry ?token=
+            self._build_gui(client.gui, f"{feedback}{joiner}session={session.id}")
 
     # Input from the browser ---------------------------------------------------------------
 
@@ -466,7 +467,8 @@ class Viewer:
         port: int = 8080,
         feedback_url: str = "http://127.0.0.1:8000/feedback",
     ) -> None:
-        """`feedback_url`: the feedback page; each tab links to `{feedback_url}?session={id}`."""
+        """`feedback_url`: the feedback page (possibly with `?token=`); each tab links to it
+        with its `session={id}` added."""
         self.manager = manager
         self.host = host
         self.requested_port = port

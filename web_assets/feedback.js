@@ -2,7 +2,8 @@
 // from above with world +x (away from the robot's base) up the screen and +y to the left, as
 // the 3-D view's top-down camera and panel; clockwise on screen is clockwise from above. A pointer drag moves the session's hand handle; pointer up releases.
 // Protocol (app/api.py): the server sends "hello" (path, trail, reach) then "state" messages;
-// the page sends {"type":"handle","x":..,"y":..} (world m) and {"type":"release"}.
+// the page sends {"type":"handle","x":..,"y":..} (world m) and {"type":"release"}; the server
+// applies the latest handle at most every 1/120 s.
 "use strict";
 
 const TRAIL_SECONDS = 10;
@@ -16,7 +17,11 @@ const dom = Object.fromEntries(
     id, document.getElementById(id),
   ]),
 );
-const sessionId = new URLSearchParams(location.search).get("session");
+const query = new URLSearchParams(location.search);
+const sessionId = query.get("session");
+// The server's access token, when it requires one (app/api.py TokenGuard): this page's own
+// ?token= is passed on to the WebSocket.
+const token = query.get("token");
 
 let path = null;     // {center: [x, y, z], radius} in m
 let trail = [];      // [[x, y], ...] in m, oldest first
@@ -120,7 +125,10 @@ function connect() {
     return;
   }
   const scheme = location.protocol === "https:" ? "wss" : "ws";
-  socket = new WebSocket(`${scheme}://${location.host}/ws/sessions/${encodeURIComponent(sessionId)}`);
+  const auth = token ? `?token=${encodeURIComponent(token)}` : "";
+  socket = new WebSocket(
+    `${scheme}://${location.host}/ws/sessions/${encodeURIComponent(sessionId)}${auth}`,
+  );
   socket.onmessage = onMessage;
   socket.onclose = (event) => {
     dom.status.textContent = `disconnected (${event.reason || event.code})`;

@@ -1,0 +1,512 @@
+"""Soak the live app: concurrent sessions driven by simulated volunteers for minutes, then check
+the loops' timing and every recorded sample.
+
+    pbsc soak                                    # 4 sessions for 10 minutes
+    pbsc soak --sessions 2 --minutes 0.5 --json  # a short run; the report as JSON
+    pbsc soak --viser-tab                        # one of the sessions is a real Viser tab
+
+It starts `pbsc demo` in a subprocess on free 127.0.0.1 ports, with its database in a fresh
+folder, and creates the sessions over REST with the autopilot on; once all exist, each is reset
+(its loop statistics start from zero there). Each session is kept in a trial (a new one as soon
+as the last has ended, cycling the modes and hands) and its feedback WebSocket is consumed
+throughout, as the study's screen would. At the end the running trials are stopped, the server
+is stopped (SIGTERM: every sample is written) and the database is read.
+
+Per session it reports, over the run, the real-time factor (steps run x dt / wall time; target
+>= 0.99), the step lateness (p50, p99, peak in ms; p99 target < 5 ms), overruns and dropped
+steps, the trials ended, and the feedback stream's rate and longest gap; then, on every recorded
+sample: |v_s| <= v_max (its trial's parameter, m/s), every joint within the model's limits
+(rad), no NaN or infinity. Exit status 0 when every target and invariant holds, 1 otherwise, 2
+for bad arguments. See docs/soak.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import os
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from websockets.asyncio.client import connect
+
+from app.demo import DB_NAME
+from app.session import HANDS
+from app.station import SAMPLE_COLUMNS
+from controller.params import MODES
+
+RTF_TARGET = 0.99
+"""Smallest acceptable real-time factor of a session over the run."""
+LATE_P99_TARGET_MS = 5.0
+"""p99 step lateness (ms) a session must stay under."""
+V_TOL = 1e-9
+"""Tolerance (m/s) on |v_s| <= v_max: rounding of the law's saturation."""
+Q_TOL = 1e-9
+"""Tolerance (rad) on the joint limits."""
+POLL_PERIOD = 0.5
+"""Wall time (s) between two reads of a session's state by its trial driver."""
+TRIAL_TIMEOUT = 120.0
+"""Wall time (s) after which a trial that has not ended by itself is stopped (and counted)."""
+START_TIMEOUT = 60.0
+"""Wall time (s) allowed for the server, and the Viser tab's session, to come up."""
+STOP_TIMEOUT = 30.0
+"""Wall time (s) allowed for the server to write everything and exit after SIGTERM."""
+_MAX_FLOAT = repr(sys.float_info.max)
+
+
+class SoakError(RuntimeError):
+    """The soak could not run (the server did not start, a request failed); says why."""
+
+
+@dataclass
+class SampleCheck:
+    """The invariants over recorded samples (one trial's, or all of a session's trials)."""
+
+    samples: int = 0
+    """Samples checked."""
+    v_s_max: float = 0.0
+    """Largest |v_s| (m/s)."""
+    v_s_over: int = 0
+    """Samples with |v_s| > v_max + V_TOL."""
+    q_margin: float = math.inf
+    """Smallest distance of a joint inside its limits (rad; negative beyond them)."""
+    q_outside: int = 0
+    """Samples with a joint beyond its limits by more than Q_TOL."""
+    nonfinite: int = 0
+    """Samples with a NaN (SQLite stores it as NULL) or an infinity in any column."""
+
+    @property
+    def ok(self) -> bool:
+        return self.v_s_over == 0 and self.q_outside == 0 and self.nonfinite == 0
+
+    def merge(self, other: SampleCheck) -> None:
+        self.samples += other.samples
+        self.v_s_max = max(self.v_s_max, other.v_s_max)
+        self.v_s_over += other.v_s_over
+        self.q_margin = min(self.q_margin, other.q_margin)
+        self.q_outside += other.q_outside
+        self.nonfinite += other.nonfinite
+
+
+def _check_sql(lower: np.ndarray, upper: np.ndarray) -> str:
+    """One aggregate over a trial's samples (parameters: v_max^2 in m^2/s^2, trial id); the
+    limits are inlined as exact float literals."""
+    v2 = " + ".join(f'"v_s{axis}" * "v_s{axis}"' for axis in "xyz")
+    joints = [
+        (f'"q{i}"', float(lo), float(hi))
+        for i, (lo, hi) in enumerate(zip(lower, upper, strict=True), 1)
+    ]
+    margin = ", ".join(f"{q} - {lo!r}, {hi!r} - {q}" for q, lo, hi in joints)
+    outside = " OR ".join(f"{q} < {lo - Q_TOL!r} OR {q} > {hi + Q_TOL!r}" for q, lo, hi in joints)
+    nonfinite = " OR ".join(f'"{c}" IS NULL OR abs("{c}") > {_MAX_FLOAT}' for c in SAMPLE_COLUMNS)
+    return (
+        f"SELECT COUNT(*), MAX({v2}), TOTAL({v2} > ?), MIN(min({margin})), TOTAL({outside}), "
+        f"TOTAL({nonfinite}) FROM samples WHERE trial_id = ?"
+    )
+
+
+def check_samples(db_path: Path, lower: np.ndarray, upper: np.ndarray) -> dict[str, SampleCheck]:
+    """Check every recorded sample of the database at `db_path` against |v_s| <= v_max (each
+    trial's own v_max, m/s), lower <= q <= upper (rad, (7,)) and finiteness; by session id."""
+    sql = _check_sql(lower, upper)
+    by_session: dict[str, SampleCheck] = {}
+    with contextlib.closing(sqlite3.connect(f"file:{db_path}?mode=ro", uri=True)) as db:
+        trials = db.execute("SELECT id, session_id, params_json FROM trials ORDER BY id")
+        for trial_id, session_id, params_json in trials.fetchall():
+            v_max = json.loads(params_json)["v_max"]
+            count, v2_max, v_over, margin, outside, nonfinite = db.execute(
+                sql, ((v_max + V_TOL) ** 2, trial_id)
+            ).fetchone()
+            check = SampleCheck(
+                samples=count,
+                v_s_max=math.sqrt(v2_max) if v2_max is not None else 0.0,
+                v_s_over=int(v_over),
+                q_margin=margin if margin is not None else math.inf,
+                q_outside=int(outside),
+                nonfinite=int(nonfinite),
+            )
+            by_session.setdefault(session_id, SampleCheck()).merge(check)
+    return by_session
+
+
+# The run --------------------------------------------------------------------------------------
+
+
+@dataclass
+class SessionRun:
+    """What the soak saw of one session while it ran."""
+
+    id: str
+    kind: str
+    first: int
+    """Index of its first trial's mode in MODES (sessions start in different modes)."""
+    start: dict[str, Any] = field(default_factory=dict)
+    end: dict[str, Any] = field(default_factory=dict)
+    """Its state at the start and the end of the run (REST)."""
+    trials: Counter = field(default_factory=Counter)
+    """Trials ended during the run, by status ("timed out": stopped after TRIAL_TIMEOUT)."""
+    messages: int = 0
+    """Feedback `state` messages received."""
+    gap_max: float = 0.0
+    """Longest wall time between two feedback messages (s)."""
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+class Client:
+    """Blocking JSON REST calls to the server at `base` (run in worker threads)."""
+
+    def __init__(self, base: str) -> None:
+        self.base = base
+
+    def call(self, method: str, path: str, body: dict | None = None) -> Any:
+        data = None if body is None else json.dumps(body).encode()
+        request = urllib.request.Request(
+            self.base + path, data, method=method, headers={"Content-Type": "application/json"}
+        )
+        try:
+            with urllib.request.urlopen(request, timeout=10.0) as response:
+                text = response.read()
+        except urllib.error.HTTPError as error:
+            raise SoakError(f"{method} {path}: {error.code} {error.read().decode()}") from None
+        except OSError as error:
+            raise SoakError(f"{method} {path}: {error}") from None
+        return json.loads(text) if text else None
+
+    async def acall(self, method: str, path: str, body: dict | None = None) -> Any:
+        return await asyncio.to_thread(self.call, method, path, body)
+
+
+def _start_server(data: Path, sessions: int, model: str) -> tuple[subprocess.Popen, str, str]:
+    """`pbsc demo` (with Viser) in a subprocess on free ports, output to data/server.log;
+    (process, REST base URL, Viser URL) once REST answers."""
+    api, viser = _free_port(), _free_port()
+    with open(data / "server.log", "w") as log:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "demo", "--api-port", str(api), "--viser-port",
+             str(viser), "--data", str(data), "--max-sessions", str(sessions), "--model", model],
+            stdout=log, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+    client = Client(f"http://127.0.0.1:{api}")
+    deadline = time.monotonic() + START_TIMEOUT
+    while time.monotonic() < deadline and process.poll() is None:
+        try:
+            client.call("GET", "/api/sessions")
+            return process, client.base, f"http://127.0.0.1:{viser}"
+        except SoakError:
+            time.sleep(0.2)
+    _stop_server(process)
+    raise SoakError(f"the demo did not start; see {data / 'server.log'}")
+
+
+def _stop_server(process: subprocess.Popen) -> int:
+    """SIGTERM (the demo writes every sample, then exits); SIGKILL if it hangs. Its status."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(STOP_TIMEOUT)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+    return process.returncode
+
+
+async def _drive_trials(client: Client, run: SessionRun, index: int, stop_at: float) -> None:
+    """Keep the session in a trial until stop_at (monotonic s): the next mode and hand as each
+    trial ends; the last one is left running (stopped after the run)."""
+    base = f"/api/sessions/{run.id}"
+    k = run.first
+    while time.monotonic() < stop_at:
+        await client.acall("POST", f"{base}/mode", {"mode": MODES[k % len(MODES)]})
+        await client.acall(
+            "POST", f"{base}/trial",
+            {"action": "start", "volunteer_id": f"soak-{index}", "hand": HANDS[k % len(HANDS)]},
+        )  # fmt: skip
+        started = time.monotonic()
+        while time.monotonic() < stop_at:
+            await asyncio.sleep(POLL_PERIOD)
+            state = await client.acall("GET", f"{base}/state")
+            if state["trial_status"] != "running":
+                run.trials[state["trial_status"]] += 1
+                break
+            if time.monotonic() - started > TRIAL_TIMEOUT:
+                await client.acall("POST", f"{base}/trial", {"action": "stop"})
+                run.trials["timed out"] += 1
+                break
+        k += 1
+
+
+async def _consume_feedback(url: str, run: SessionRun) -> None:
+    """Read the session's feedback WebSocket until cancelled, counting state messages."""
+    async with connect(url, max_size=None) as ws:
+        hello = json.loads(await ws.recv())
+        if hello.get("type") != "hello":
+            raise SoakError(f"feedback of {run.id}: expected hello, got {hello}")
+        last = time.monotonic()
+        async for text in ws:
+            now = time.monotonic()
+            if json.loads(text).get("type") == "state":
+                run.messages += 1
+                run.gap_max = max(run.gap_max, now - last)
+                last = now
+
+
+async def _open_viser_tab(viser_url: str, client: Client):
+    """A Chromium tab on the Viser server (software WebGL); (browser handle, its session id)."""
+    from playwright.async_api import async_playwright
+
+    playwright = await async_playwright().start()
+    browser = await playwright.chromium.launch(
+        executable_path="/usr/bin/chromium",
+        args=["--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
+              "--enable-unsafe-swiftshader", "--no-first-run"],
+    )  # fmt: skip
+    page = await browser.new_page(viewport={"width": 1280, "height": 800})
+    await page.goto(viser_url)
+    deadline = time.monotonic() + START_TIMEOUT
+    while time.monotonic() < deadline:
+        viewers = [s for s in await client.acall("GET", "/api/sessions") if s["kind"] == "viewer"]
+        if viewers:
+            return (playwright, browser), viewers[0]["id"]
+        await asyncio.sleep(0.5)
+    await browser.close()
+    await playwright.stop()
+    raise SoakError(f"the Viser tab at {viser_url} got no session")
+
+
+async def _soak(
+    client: Client, viser_url: str, sessions: int, seconds: float, viser_tab: bool
+) -> tuple[list[SessionRun], float]:
+    """Create the sessions, drive them for `seconds`, stop their trials; (runs, wall s)."""
+    runs: list[SessionRun] = []
+    browser = None
+    if viser_tab:
+        browser, tab_id = await _open_viser_tab(viser_url, client)
+        runs.append(SessionRun(tab_id, "viewer", 0))
+    for i in range(len(runs), sessions):
+        state = await client.acall("POST", "/api/sessions", {"autopilot": True})
+        runs.append(SessionRun(state["id"], "headless", i % len(MODES)))
+    ws_base = client.base.replace("http://", "ws://")
+    for run in runs:
+        # The reset starts the loop statistics afresh, after every session's creation.
+        await client.acall("POST", f"/api/sessions/{run.id}/autopilot", {"on": True})
+        await client.acall("POST", f"/api/sessions/{run.id}/reset")
+    readers = [
+        asyncio.create_task(_consume_feedback(f"{ws_base}/ws/sessions/{run.id}", run))
+        for run in runs
+    ]
+    try:
+        for run in runs:
+            run.start = await client.acall("GET", f"/api/sessions/{run.id}/state")
+        started = time.monotonic()
+        stop_at = started + seconds
+        drivers = asyncio.gather(
+            *(_drive_trials(client, run, i, stop_at) for i, run in enumerate(runs))
+        )
+        await asyncio.wait({drivers, *readers}, return_when=asyncio.FIRST_COMPLETED)
+        for run, reader in zip(runs, readers, strict=True):
+            if reader.done():
+                drivers.cancel()
+                reader.result()
+                raise SoakError(f"the feedback stream of {run.id} ended during the run")
+        await drivers
+        for run in runs:
+            run.end = await client.acall("GET", f"/api/sessions/{run.id}/state")
+        wall = time.monotonic() - started
+        for run in runs:
+            if run.end["trial_status"] == "running":
+                await client.acall("POST", f"/api/sessions/{run.id}/trial", {"action": "stop"})
+    finally:
+        for reader in readers:
+            reader.cancel()
+        await asyncio.gather(*readers, return_exceptions=True)
+        if browser is not None:
+            playwright, chromium = browser
+            await chromium.close()
+            await playwright.stop()
+    return runs, wall
+
+
+# The report -----------------------------------------------------------------------------------
+
+
+def _cpu_ticks(pid: int) -> float:
+    """User + system CPU time (s) used so far by process `pid`."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def session_report(run: SessionRun, check: SampleCheck, wall: float) -> dict[str, Any]:
+    """One session's figures and the targets or invariants it failed (messages)."""
+    start, end = run.start, run.end
+    dt = end["params"]["dt"]
+    span = end["wall_time"] - start["wall_time"]
+    rtf = (end["steps"] - start["steps"]) * dt / span if span > 0 else 0.0
+    failures = []
+    if rtf < RTF_TARGET:
+        failures.append(f"rtf {rtf:.3f} < {RTF_TARGET}")
+    if end["late_p99_ms"] >= LATE_P99_TARGET_MS:
+        failures.append(f"p99 step lateness {end['late_p99_ms']:.1f} ms >= {LATE_P99_TARGET_MS}")
+    if check.samples == 0:
+        failures.append("no recorded sample to check")
+    if check.v_s_over:
+        failures.append(f"{check.v_s_over} samples with |v_s| > v_max")
+    if check.q_outside:
+        failures.append(f"{check.q_outside} samples with a joint beyond its limits")
+    if check.nonfinite:
+        failures.append(f"{check.nonfinite} samples with NaN or infinity")
+    if run.messages == 0:
+        failures.append("no feedback message received")
+    return {
+        "id": run.id,
+        "kind": run.kind,
+        "rtf": rtf,
+        "late_p50_ms": end["late_p50_ms"],
+        "late_p99_ms": end["late_p99_ms"],
+        "late_peak_ms": end["late_peak_ms"],
+        "overruns": end["overruns"],
+        "dropped": end["dropped"],
+        "steps": end["steps"] - start["steps"],
+        "trials": dict(run.trials),
+        "feedback_hz": run.messages / wall,
+        "feedback_gap_max_ms": 1e3 * run.gap_max,
+        **asdict(check),
+        "q_margin": check.q_margin if check.samples else None,
+        "ok": not failures,
+        "failures": failures,
+    }
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """The report as a text table, one row per session, then the verdict."""
+    header = (
+        f"{'session':<9}{'kind':<9}{'rtf':>6}{'p50ms':>7}{'p99ms':>7}{'peakms':>8}{'overrun':>8}"
+        f"{'drop':>6}{'trials':>7}{'wsHz':>6}{'gapms':>7}{'samples':>9}{'|vs|max':>8}"
+        f"{'qmargin':>8}{'nonfin':>7}  ok"
+    )
+    lines = [
+        f"soak: {len(report['sessions'])} sessions, {report['seconds']:.0f} s; load average "
+        f"{report['load_start'][0]:.2f} -> {report['load_end'][0]:.2f} (1 min); server CPU "
+        f"{report['server_cpu']:.2f} cores, machine busy {100 * report['machine_busy']:.0f}%",
+        header,
+    ]
+    for s in report["sessions"]:
+        lines.append(
+            f"{s['id']:<9}{s['kind']:<9}{s['rtf']:>6.3f}{s['late_p50_ms']:>7.1f}"
+            f"{s['late_p99_ms']:>7.1f}{s['late_peak_ms']:>8.1f}{s['overruns']:>8}{s['dropped']:>6}"
+            f"{sum(s['trials'].values()):>7}{s['feedback_hz']:>6.1f}"
+            f"{s['feedback_gap_max_ms']:>7.0f}{s['samples']:>9}{s['v_s_max']:>8.4f}"
+            f"{s['q_margin'] if s['samples'] else math.nan:>8.3f}{s['nonfinite']:>7}"
+            f"  {'yes' if s['ok'] else 'NO'}"
+        )
+    lines.append(
+        f"targets: rtf >= {RTF_TARGET:g}, p99 < {LATE_P99_TARGET_MS:g} ms; "
+        "invariants: |v_s| <= v_max, q in limits, finite"
+    )
+    lines += [f"FAIL {failure}" for failure in report["failures"]]
+    lines.append("ok" if report["ok"] else "FAILED")
+    return "\n".join(lines)
+
+
+def _machine_ticks() -> tuple[int, int]:
+    """(busy, total) CPU ticks of the whole machine so far (/proc/stat)."""
+    values = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    idle = values[3] + values[4]
+    return sum(values) - idle, sum(values)
+
+
+def soak(
+    sessions: int, seconds: float, model: str, data: Path, viser_tab: bool = False
+) -> dict[str, Any]:
+    """Run the soak (server in a subprocess, database under `data`) and return the report."""
+    from robot.kinematics import Kinematics
+    from robot.model import resolve_model
+
+    kinematics = Kinematics(resolve_model(model))
+    process, base, viser_url = _start_server(data, sessions, model)
+    load_start = os.getloadavg()
+    machine_start, cpu_start, wall_start = _machine_ticks(), _cpu_ticks(process.pid), time.time()
+    try:
+        runs, wall = asyncio.run(_soak(Client(base), viser_url, sessions, seconds, viser_tab))
+        server_cpu = (_cpu_ticks(process.pid) - cpu_start) / (time.time() - wall_start)
+    finally:
+        status = _stop_server(process)
+    busy, total = (end - start for end, start in zip(_machine_ticks(), machine_start, strict=True))
+    checks = check_samples(data / DB_NAME, kinematics.lower, kinematics.upper)
+    rows = [session_report(run, checks.get(run.id, SampleCheck()), wall) for run in runs]
+    failures = [f"session {s['id']}: {failure}" for s in rows for failure in s["failures"]]
+    if status != 0:
+        failures.append(f"the server exited with status {status}; see {data / 'server.log'}")
+    return {
+        "sessions": rows,
+        "seconds": wall,
+        "load_start": list(load_start),
+        "load_end": list(os.getloadavg()),
+        "server_cpu": server_cpu,
+        "machine_busy": busy / total if total else 0.0,
+        "targets": {"rtf": RTF_TARGET, "late_p99_ms": LATE_P99_TARGET_MS},
+        "ok": not failures,
+        "failures": failures,
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--sessions", type=int, default=4, help="concurrent sessions (1-16)")
+    parser.add_argument("--minutes", type=float, default=10.0, help="length of the run (min)")
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument(
+        "--viser-tab", action="store_true",
+        help="make one session a real Viser tab in Chromium (costs a core in software WebGL)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--model", default="bundled", help='FR3 model: "bundled", "menagerie" or an MJCF path'
+    )
+    parser.add_argument(
+        "--data", type=Path, default=None,
+        help=f"keep the database ({DB_NAME}) and server.log in this folder (default: a "
+        "temporary folder, removed afterwards)",
+    )  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    if not 1 <= args.sessions <= 16:
+        print(f"--sessions = {args.sessions} is out of range [1, 16]")
+        return 2
+    if not (math.isfinite(args.minutes) and 0.0 < args.minutes <= 24 * 60):
+        print(f"--minutes = {args.minutes} is out of range (0, 1440]")
+        return 2
+    with contextlib.ExitStack() as stack:
+        if args.data is None:
+            data = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="pbsc-soak-")))
+        else:
+            data = args.data
+            data.mkdir(parents=True, exist_ok=True)
+            if (data / DB_NAME).exists():
+                print(f"{data / DB_NAME} exists; give a new --data folder")
+                return 2
+        try:
+            report = soak(args.sessions, 60.0 * args.minutes, args.model, data, args.viser_tab)
+        except SoakError as error:
+            print(f"soak failed: {error}")
+            return 1
+    print(json.dumps(report, indent=2) if args.json else format_table(report), flush=True)
+    return 0 if report["ok"] else 1

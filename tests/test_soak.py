@@ -1,0 +1,125 @@
+"""`pbsc soak`: the invariant checker on planted violations, the loop's lateness statistics, and
+a short real soak whose report is read back (docs/soak.md)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.recording import Recorder
+from app.session import SessionManager
+from app.soak import SampleCheck, check_samples
+from app.station import COLUMN, SAMPLE_COLUMNS, study_circle
+from robot.kinematics import Kinematics
+from robot.model import HOME_Q, resolve_model
+from robot.robot import Robot
+
+V_MAX = 0.2
+
+
+@pytest.fixture(scope="module")
+def limits() -> tuple[np.ndarray, np.ndarray]:
+    kinematics = Kinematics(resolve_model("bundled"))
+    return kinematics.lower, kinematics.upper
+
+
+def _rows(n: int) -> np.ndarray:
+    """n clean rows: at rest at HOME_Q."""
+    rows = np.zeros((n, len(SAMPLE_COLUMNS)))
+    rows[:, COLUMN["q1"] : COLUMN["q7"] + 1] = HOME_Q
+    rows[:, COLUMN["safety_ok"]] = 1.0
+    return rows
+
+
+def _record(tmp_path, trials: dict[str, np.ndarray]):
+    """Each session's rows as one trial in a real database; its path."""
+    recorder = Recorder(tmp_path / "pbsc.sqlite3")
+    path = study_circle(Robot())
+    for session_id, rows in trials.items():
+        trial_id = recorder.begin_trial(
+            session_id, "p01", "dominant", "shared", {"v_max": V_MAX}, path.as_dict()
+        )
+        recorder.append(trial_id, rows)
+        recorder.end_trial(trial_id, "completed", path)
+    recorder.close()
+    return tmp_path / "pbsc.sqlite3"
+
+
+def test_checker_catches_each_planted_violation_and_passes_the_bounds(tmp_path, limits):
+    lower, upper = limits
+    bad = _rows(6)
+    bad[0, COLUMN["v_sx"] : COLUMN["v_sz"] + 1] = (0.15, 0.15, 0.0)  # |v_s| = 0.212 > 0.2
+    bad[1, COLUMN["q4"]] = upper[3] + 1e-3  # joint 4 beyond its upper limit
+    bad[2, COLUMN["eta_h"]] = math.nan  # a NaN, stored as NULL
+    bad[3, COLUMN["f_fieldy"]] = math.inf
+    clean = _rows(4)
+    clean[0, COLUMN["v_sy"]] = V_MAX  # exactly at the saturation: allowed
+    clean[1, COLUMN["q1"] : COLUMN["q7"] + 1] = lower  # exactly at the limits: allowed
+    clean[2, COLUMN["q1"] : COLUMN["q7"] + 1] = upper
+    checks = check_samples(_record(tmp_path, {"bad": bad, "clean": clean}), lower, upper)
+
+    assert checks["bad"].samples == 6 and not checks["bad"].ok
+    assert checks["bad"].v_s_over == 1
+    assert checks["bad"].v_s_max == pytest.approx(math.hypot(0.15, 0.15))
+    assert checks["bad"].q_outside == 1 and checks["bad"].q_margin == pytest.approx(-1e-3)
+    assert checks["bad"].nonfinite == 2
+    assert checks["clean"] == SampleCheck(
+        samples=4, v_s_max=V_MAX, v_s_over=0, q_margin=0.0, q_outside=0, nonfinite=0
+    )
+
+
+def test_lateness_statistics_are_ordered_and_restart_on_reset(tmp_path):
+    recorder = Recorder(None)
+    manager = SessionManager(1, recorder)
+    try:
+        session = manager.create("headless")
+        time.sleep(1.2)
+        snap = session.snapshot()
+        assert snap["steps"] > 500 and snap["wall_time"] > 1.0
+        assert 0.0 < snap["late_p50_ms"] <= snap["late_p99_ms"]
+        assert snap["late_peak_ms"] >= snap["late_p99_ms"] - 0.1  # p99 is a bin's upper edge
+        session.reset()
+        time.sleep(0.1)
+        after = session.snapshot()
+        assert after["overruns"] <= snap["overruns"] and after["late_peak_ms"] == 0.0
+        assert after["steps"] > snap["steps"] and after["wall_time"] > snap["wall_time"]
+    finally:
+        manager.close_all()
+        recorder.close()
+
+
+def test_bad_arguments_exit_2(capsys):
+    assert main(["soak", "--sessions", "0"]) == 2
+    assert main(["soak", "--minutes", "-1"]) == 2
+    assert "out of range" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_short_soak_reports_every_session_and_checks_its_samples(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "app.cli", "soak", "--sessions", "2", "--minutes", "0.4",
+         "--json", "--data", str(tmp_path)],
+        capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    report = json.loads(result.stdout)
+    assert result.returncode == (0 if report["ok"] else 1), result.stderr
+    assert report["seconds"] >= 24 and len(report["sessions"]) == 2
+    assert (tmp_path / "pbsc.sqlite3").exists()
+    for s in report["sessions"]:
+        # The invariants hold whatever the machine's load; the timing targets may not here.
+        assert s["v_s_over"] == 0 and s["q_outside"] == 0 and s["nonfinite"] == 0
+        assert s["samples"] > 10_000 and 0.0 < s["v_s_max"] <= V_MAX
+        assert 0.0 < s["q_margin"] < math.pi
+        assert sum(s["trials"].values()) >= 1 and s["steps"] > 10_000
+        assert s["feedback_hz"] > 20 and s["feedback_gap_max_ms"] > 0
+        assert 0.5 < s["rtf"] < 1.1 and 0.0 < s["late_p50_ms"] <= s["late_p99_ms"]
+        assert all("rtf" in failure or "lateness" in failure for failure in s["failures"]), s[
+            "failures"
+        ]
