@@ -26,8 +26,9 @@ The API the viewer (app.viewer) and the REST server (app.api) use; it is kept st
 Commands raise `SessionError` (a ValueError) with a message meant for the user, e.g. a mode
 change during a trial; `controller.ParameterError` for bad parameters.
 
-Threads: every command takes the session's lock for microseconds; the loop thread takes it for
-one control step at a time, so a command lands between two steps. The loop never waits on a
+Threads: one loop thread per manager (`LoopScheduler`) steps every session once per 1 ms period.
+Every command takes the session's lock for microseconds; the loop thread takes it for one
+control step at a time, so a command lands between two steps. The loop never waits on a
 browser or on the disk: views read `snapshot()`, and a running trial's rows go in blocks of
 `FLUSH_STEPS` to the recorder's queue (app.recording), which writes them to SQLite.
 """
@@ -78,16 +79,19 @@ TRAIL_LENGTH = 500
 MAX_LAG = 0.1
 """Wall time (s) the loop may fall behind before it gives up catching up and drops the lag."""
 MAX_BURST = 20
-"""Steps run back to back at most before the loop publishes and checks for a stop."""
+"""Periods run back to back at most before the loop publishes the snapshots."""
 RTF_WINDOW = 0.5
 """Wall time (s) over which the real-time factor and the largest step lateness are measured."""
+DT = LawParams().dt
+"""The loop's period (s): 1 ms, the plant's step; every live session runs at it."""
 LATE_BIN = 1e-4
 LATE_BINS = 1000
 """The lateness histogram: LATE_BINS bins of LATE_BIN s (0 to 100 ms) and one overflow bin."""
+_BINS_PER_S = 1.0 / LATE_BIN
 SWITCH_INTERVAL = 5e-4
 """CPython's GIL switch interval (s) once a session runs, instead of its default 5 ms: a thread
-busy in Python (another loop catching up, the recorder, a request) is made to pass the GIL on
-after this long, so a loop that wakes up on time waits at most about this much for it."""
+busy in Python (the recorder, a request, the viewer) is made to pass the GIL on after this
+long, so the loop that wakes up on time waits at most about this much for it."""
 HANDLE_REACH = 0.3
 """Largest distance (m) of the hand handle from the circle's centre."""
 
@@ -145,7 +149,7 @@ class SessionNotFound(KeyError):
 
 
 class Session:
-    """One robot, its law, its real-time loop thread and its trial."""
+    """One robot, its law, its trial, stepped at 1 kHz by a `LoopScheduler`."""
 
     def __init__(
         self,
@@ -157,9 +161,13 @@ class Session:
         params: LawParams | None = None,
         spring: ForearmSpring | None = None,
         on_close: Callable[[Session], None] | None = None,
+        scheduler: LoopScheduler | None = None,
     ) -> None:
+        """`scheduler` steps the session (its manager's); None: a loop of its own."""
         if kind not in KINDS:
             raise SessionError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+        if params is not None and params.dt != DT:
+            raise ParameterError(f"dt = {params.dt!r} is fixed at {DT:g} s in a live session")
         self.id = session_id
         self.kind = kind
         self.recorder = recorder
@@ -199,13 +207,16 @@ class Session:
         self._restart_stats = False
         """Set by reset(); the loop thread, the statistics' only writer, then zeroes them."""
         self._loop_start = time.perf_counter()
+        self._window_start = self._last_publish = self._loop_start
+        self._window_steps = 0
+        self._window_late_max = 0.0
         self._trail = np.repeat(self.station.state.x[None, :], TRAIL_LENGTH, axis=0)
         self._trail_next = 0
         self._trail_count = 1
         self._snapshot: dict[str, Any] = {}
         self._publish()
-        self._thread = threading.Thread(target=self._run, name=f"session-{self.id}", daemon=True)
-        self._thread.start()
+        self._scheduler = scheduler or LoopScheduler()
+        self._scheduler.add(self)
 
     # Commands (any thread) ------------------------------------------------------------------
 
@@ -334,8 +345,8 @@ class Session:
             if self._stop.is_set():
                 return
             self._stop.set()
-        if threading.current_thread() is not self._thread:
-            self._thread.join(timeout=3.0)
+        # after this, and the step in progress (if any, under the lock), no step runs
+        self._scheduler.remove(self)
         with self._lock:
             if self._trial_status == "running":
                 self._end_trial("stopped")
@@ -406,52 +417,39 @@ class Session:
         elif self._filled == FLUSH_STEPS:
             self._flush_rows()
 
-    def _run(self) -> None:
-        """Hold 1 ms periods against the wall clock; catch up in bursts when late."""
-        period = self.station.params.dt
-        clock = time.perf_counter
-        deadline = self._loop_start = clock()
-        late_hist, bins_per_s = self._late_hist, 1.0 / LATE_BIN
-        window_start, window_steps, late_max = deadline, 0, 0.0
-        last_publish = deadline
-        while not self._stop.is_set():
-            now = clock()
-            if self._restart_stats:
-                self._restart_stats = False
-                late_hist[:] = 0
-                self._overruns = self._dropped = 0
-                self._late_p50 = self._late_p99 = self._late_peak = 0.0
-                window_start, window_steps, late_max = now, 0, 0.0
-            if now < deadline:
-                time.sleep(deadline - now)
-                continue
-            for _ in range(MAX_BURST):
-                if deadline > now:
-                    break
-                late = now - deadline
-                if late > MAX_LAG:
-                    dropped = int(late / period)
-                    self._dropped += dropped
-                    deadline += dropped * period
-                    continue
-                if late > period:
-                    self._overruns += 1
-                late_max = max(late_max, late)
-                late_hist[min(int(late * bins_per_s), LATE_BINS)] += 1
-                with self._lock:
-                    self._step()
-                window_steps += 1
-                deadline += period
-                now = clock()
-            if now - window_start >= RTF_WINDOW:
-                self._rtf = window_steps * period / (now - window_start)
-                self._late_max = late_max
-                self._update_lateness(late_max)
-                window_start, window_steps, late_max = now, 0, 0.0
-            if now - last_publish >= PUBLISH_PERIOD:
-                with self._lock:
-                    self._publish()
-                last_publish = now
+    def _tick(self, late: float) -> None:
+        """One scheduled control step that starts `late` s after its deadline (loop thread)."""
+        if late > DT:
+            self._overruns += 1
+        self._window_late_max = max(self._window_late_max, late)
+        self._late_hist[min(int(late * _BINS_PER_S), LATE_BINS)] += 1
+        with self._lock:
+            if self._stop.is_set():
+                return
+            self._step()
+        self._window_steps += 1
+
+    def _drop(self, steps: int) -> None:
+        """The loop fell MAX_LAG behind and gives up `steps` periods (loop thread)."""
+        self._dropped += steps
+
+    def _housekeep(self, now: float) -> None:
+        """Statistics and the snapshot, after each burst of steps (loop thread)."""
+        if self._restart_stats:
+            self._restart_stats = False
+            self._late_hist[:] = 0
+            self._overruns = self._dropped = 0
+            self._late_p50 = self._late_p99 = self._late_peak = 0.0
+            self._window_start, self._window_steps, self._window_late_max = now, 0, 0.0
+        if now - self._window_start >= RTF_WINDOW:
+            self._rtf = self._window_steps * DT / (now - self._window_start)
+            self._late_max = self._window_late_max
+            self._update_lateness(self._window_late_max)
+            self._window_start, self._window_steps, self._window_late_max = now, 0, 0.0
+        if now - self._last_publish >= PUBLISH_PERIOD:
+            with self._lock:
+                self._publish()
+            self._last_publish = now
 
     def _update_lateness(self, window_max: float) -> None:
         """Percentiles of the lateness histogram (every RTF_WINDOW, not every step)."""
@@ -560,6 +558,62 @@ def _tune_interpreter() -> None:
     gc.freeze()
 
 
+class LoopScheduler:
+    """The 1 kHz loop: one thread that, every period DT, steps each of its sessions once,
+    against the wall clock, catching up in bursts of at most MAX_BURST periods when late and
+    dropping the lag past MAX_LAG.
+
+    One thread for all of a manager's sessions, not one per session: on 2 cores, four loop
+    threads contend for the GIL, preempt each other mid-burst and starve one another in turn (the
+    10-minute soak measured a p99 step lateness of 65 ms that way). Here a step's lateness is how
+    late it starts, the steps of the sessions before it in the same period included.
+    """
+
+    def __init__(self) -> None:
+        self._sessions: tuple[Session, ...] = ()
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sessions-loop", daemon=True)
+        self._thread.start()
+
+    def add(self, session: Session) -> None:
+        with self._lock:
+            self._sessions = (*self._sessions, session)
+        self._wake.set()
+
+    def remove(self, session: Session) -> None:
+        with self._lock:
+            self._sessions = tuple(s for s in self._sessions if s is not session)
+
+    def _run(self) -> None:
+        clock = time.perf_counter
+        while True:
+            self._wake.wait()  # idle without sessions
+            self._wake.clear()
+            deadline = clock()
+            while sessions := self._sessions:
+                now = clock()
+                if now < deadline:
+                    time.sleep(deadline - now)
+                    continue
+                for _ in range(MAX_BURST):
+                    if deadline > now:
+                        break
+                    late = now - deadline
+                    if late > MAX_LAG:
+                        dropped = int(late / DT)
+                        for session in sessions:
+                            session._drop(dropped)
+                        deadline += dropped * DT
+                        continue
+                    for session in sessions:
+                        session._tick(clock() - deadline)
+                    deadline += DT
+                    now = clock()
+                for session in sessions:
+                    session._housekeep(now)
+
+
 class SessionManager:
     """At most `cap` live sessions, each with its own robot (MJCF `model`) and loop."""
 
@@ -572,6 +626,7 @@ class SessionManager:
         self._lock = threading.Lock()
         self._sessions: dict[str, Session] = {}
         self._reserved = 0
+        self._scheduler = LoopScheduler()
 
     def create(
         self, kind: str = "viewer", mode: str = "shared", params: LawParams | None = None
@@ -593,8 +648,9 @@ class SessionManager:
             robot = Robot(model=self.model)
             session_id = secrets.token_hex(4)
             session = Session(
-                session_id, kind, robot, self.recorder, mode, params, on_close=self._forget
-            )
+                session_id, kind, robot, self.recorder, mode, params,
+                on_close=self._forget, scheduler=self._scheduler,
+            )  # fmt: skip
             with self._lock:
                 self._sessions[session.id] = session
         finally:

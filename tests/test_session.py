@@ -158,7 +158,9 @@ def test_close_ends_a_running_trial_and_frees_the_slot(manager, recorder):
     start = time.perf_counter()
     manager.close(session.id)
     assert time.perf_counter() - start < 5.0
-    assert not session._thread.is_alive() and session.snapshot()["closed"]
+    steps = session.snapshot()["steps"]
+    time.sleep(0.05)
+    assert session._steps == steps and session.snapshot()["closed"], "no step after close"
     assert manager.list() == []
     assert recorder.flush()
     trial = recorder.trial(trial_id)
