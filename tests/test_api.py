@@ -11,7 +11,6 @@ import asyncio
 import io
 import json
 import math
-import signal
 import threading
 import time
 
@@ -19,7 +18,7 @@ import httpx
 import numpy as np
 import pytest
 import websockets
-from conftest import start_demo
+from conftest import running_demo
 
 from app.recording import finite_or_none
 from app.session import SNAPSHOT_KEYS
@@ -32,90 +31,79 @@ CAP = 4
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     """Base URL of a demo server (REST and feedback only) in its own process."""
-    process, base = start_demo(tmp_path_factory.mktemp("data"), "--max-sessions", str(CAP))
-    yield base
-    process.send_signal(signal.SIGINT)
-    output = process.communicate(timeout=20)[0]
-    assert process.returncode == 0, output
+    with running_demo(tmp_path_factory.mktemp("data"), "--max-sessions", str(CAP)) as demo:
+        yield demo.base
 
 
-@pytest.fixture
-def client(server):
-    with httpx.Client(base_url=server, timeout=10) as http:
-        yield http
-        for session in http.get("/api/sessions").json():
-            http.delete(f"/api/sessions/{session['id']}")
-
-
-def new_session(client, **body) -> str:
-    response = client.post("/api/sessions", json=body)
+def new_session(http, **body) -> str:
+    response = http.post("/api/sessions", json=body)
     assert response.status_code == 201, response.text
     return response.json()["id"]
 
 
-def test_session_endpoints(client):
-    sid = new_session(client, mode="standalone")
-    assert [s["id"] for s in client.get("/api/sessions").json()] == [sid]
-    state = client.get(f"/api/sessions/{sid}/state").json()
+def test_session_endpoints(http):
+    sid = new_session(http, mode="standalone")
+    assert [s["id"] for s in http.get("/api/sessions").json()] == [sid]
+    state = http.get(f"/api/sessions/{sid}/state").json()
     assert set(state) == set(SNAPSHOT_KEYS) and state["trail"] is None
     assert state["mode"] == "standalone" and state["trial_status"] == "idle"
-    assert len(client.get(f"/api/sessions/{sid}/state?trail=true").json()["trail"]) >= 1
+    assert len(http.get(f"/api/sessions/{sid}/state?trail=true").json()["trail"]) >= 1
 
     assert (
-        client.post(f"/api/sessions/{sid}/mode", json={"mode": "impedance"}).json()["mode"]
+        http.post(f"/api/sessions/{sid}/mode", json={"mode": "impedance"}).json()["mode"]
         == "impedance"
     )
-    params = client.post(f"/api/sessions/{sid}/params", json={"params": {"v_max": 0.1}})
+    params = http.post(f"/api/sessions/{sid}/params", json={"params": {"v_max": 0.1}})
     assert params.json()["params"]["v_max"] == 0.1
-    names = {row["name"] for row in client.get("/api/params").json()}
+    names = {row["name"] for row in http.get("/api/params").json()}
     assert {"v_max", "mass", "input_threshold"} <= names
 
     x = np.array(state["x"])
     target = (x + [0.0, -0.02, 0.0]).tolist()
-    moved = client.post(f"/api/sessions/{sid}/handle", json={"position": target}).json()
+    moved = http.post(f"/api/sessions/{sid}/handle", json={"position": target}).json()
     assert moved["handle"] == target and moved["handle_active"]
     time.sleep(0.3)
-    after = client.get(f"/api/sessions/{sid}/state").json()
+    after = http.get(f"/api/sessions/{sid}/state").json()
     assert after["x"][1] < x[1] - 1e-3, "the spring pulled the EE toward the handle"
-    released = client.post(f"/api/sessions/{sid}/handle", json={"release": True}).json()
+    released = http.post(f"/api/sessions/{sid}/handle", json={"release": True}).json()
     assert not released["handle_active"]
 
-    assert client.post(f"/api/sessions/{sid}/autopilot", json={"on": True}).json()["autopilot"]
-    assert not client.post(f"/api/sessions/{sid}/autopilot", json={"on": False}).json()["autopilot"]
-    assert client.post(f"/api/sessions/{sid}/recover").json()["safety_ok"]
-    reset = client.post(f"/api/sessions/{sid}/reset").json()
+    assert http.post(f"/api/sessions/{sid}/autopilot", json={"on": True}).json()["autopilot"]
+    assert not http.post(f"/api/sessions/{sid}/autopilot", json={"on": False}).json()["autopilot"]
+    assert http.post(f"/api/sessions/{sid}/recover").json()["safety_ok"]
+    reset = http.post(f"/api/sessions/{sid}/reset").json()
     assert np.allclose(reset["x"], reset["path"]["center"] + np.array([0.05, 0, 0]), atol=1e-3)
 
-    started = client.post(
+    started = http.post(
         f"/api/sessions/{sid}/trial", json={"action": "start", "volunteer_id": "v7", "hand":
                                             "non-dominant"},
     ).json()  # fmt: skip
     assert started["trial_status"] == "running" and started["hand"] == "non-dominant"
-    stopped = client.post(f"/api/sessions/{sid}/trial", json={"action": "stop"}).json()
+    stopped = http.post(f"/api/sessions/{sid}/trial", json={"action": "stop"}).json()
     assert stopped["trial_status"] == "stopped"
     trial_id = stopped["trial_id"]
     deadline = time.time() + 5
-    while (trial := client.get(f"/api/trials/{trial_id}").json())["status"] == "running":
+    while (trial := http.get(f"/api/trials/{trial_id}").json())["status"] == "running":
         assert time.time() < deadline
         time.sleep(0.1)
     assert trial["status"] == "stopped" and trial["volunteer_id"] == "v7"
     assert trial["mode"] == "impedance" and trial["params"]["v_max"] == 0.1
-    assert trial_id in [t["id"] for t in client.get("/api/trials").json()]
-    csv = client.get(f"/api/trials/{trial_id}/samples.csv")
+    assert trial_id in [t["id"] for t in http.get("/api/trials").json()]
+    csv = http.get(f"/api/trials/{trial_id}/samples.csv")
     assert csv.headers["content-type"].startswith("text/csv")
     assert len(csv.text.splitlines()) == trial["samples"] + 1
 
-    assert client.delete(f"/api/sessions/{sid}").status_code == 204
-    assert client.get(f"/api/sessions/{sid}/state").status_code == 404
-    assert client.get("/api/sessions").json() == []
+    assert http.delete(f"/api/sessions/{sid}").status_code == 204
+    assert http.get(f"/api/sessions/{sid}/state").status_code == 404
+    assert http.get("/api/sessions").json() == []
 
 
-def test_server_full_then_free(client):
-    ids = [new_session(client) for _ in range(CAP)]
-    full = client.post("/api/sessions", json={})
+def test_server_full_then_free(http):
+    ids = [new_session(http) for _ in range(CAP)]
+    full = http.post("/api/sessions", json={})
     assert full.status_code == 503 and "server full" in full.json()["detail"]
-    client.delete(f"/api/sessions/{ids[0]}")
-    new_session(client)
+    http.delete(f"/api/sessions/{ids[0]}")
+    new_session(http)
 
 
 BAD_BODIES = [
@@ -149,25 +137,25 @@ BAD_BODIES = [
 
 
 @pytest.mark.parametrize(("path", "body", "status", "names"), BAD_BODIES)
-def test_bad_request_names_the_field(client, path, body, status, names):
-    sid = new_session(client)
+def test_bad_request_names_the_field(http, path, body, status, names):
+    sid = new_session(http)
     url = path.replace("{sid}", f"/api/sessions/{sid}")
     if isinstance(body, str):
-        response = client.post(url, content=body, headers={"content-type": "application/json"})
+        response = http.post(url, content=body, headers={"content-type": "application/json"})
     else:
-        response = client.post(url, json=body)
+        response = http.post(url, json=body)
     assert response.status_code == status, response.text
     assert names in response.json()["detail"]
 
 
-def test_refused_during_a_trial(client):
-    sid = new_session(client)
-    client.post(f"/api/sessions/{sid}/trial", json={"action": "start"})
-    again = client.post(f"/api/sessions/{sid}/trial", json={"action": "start"})
+def test_refused_during_a_trial(http):
+    sid = new_session(http)
+    http.post(f"/api/sessions/{sid}/trial", json={"action": "start"})
+    again = http.post(f"/api/sessions/{sid}/trial", json={"action": "start"})
     assert again.status_code == 409 and "running" in again.json()["detail"]
-    mode = client.post(f"/api/sessions/{sid}/mode", json={"mode": "impedance"})
+    mode = http.post(f"/api/sessions/{sid}/mode", json={"mode": "impedance"})
     assert mode.status_code == 409 and "mode" in mode.json()["detail"]
-    params = client.post(f"/api/sessions/{sid}/params", json={"params": {"v_max": 0.1}})
+    params = http.post(f"/api/sessions/{sid}/params", json={"params": {"v_max": 0.1}})
     assert params.status_code == 409 and "params" in params.json()["detail"]
 
 
@@ -182,20 +170,20 @@ def test_refused_during_a_trial(client):
         ("GET", "/api/trials/999999/samples.csv"),
     ],
 )
-def test_unknown_ids_are_404(client, method, path):
-    response = client.request(method, path)
+def test_unknown_ids_are_404(http, method, path):
+    response = http.request(method, path)
     assert response.status_code == 404
     assert "nope" in response.json()["detail"] or "999999" in response.json()["detail"]
 
 
 @pytest.mark.parametrize("path", ["/api/trials/abc", "/api/trials/0", "/api/trials/1.5"])
-def test_bad_trial_id_is_422(client, path):
-    response = client.get(path)
+def test_bad_trial_id_is_422(http, path):
+    response = http.get(path)
     assert response.status_code == 422 and "trial_id" in response.json()["detail"]
 
 
-def test_openapi_documents_the_api(client):
-    spec = client.get("/openapi.json").json()
+def test_openapi_documents_the_api(http):
+    spec = http.get("/openapi.json").json()
     assert {"/api/sessions", "/api/sessions/{session_id}/handle", "/api/trials/{trial_id}"} <= set(
         spec["paths"]
     )
@@ -203,9 +191,9 @@ def test_openapi_documents_the_api(client):
     assert "description" in handle
 
 
-def test_websocket_streams_and_moves_the_handle(client, server):
+def test_websocket_streams_and_moves_the_handle(http, server):
     base = server
-    sid = new_session(client)
+    sid = new_session(http)
     url = base.replace("http", "ws") + f"/ws/sessions/{sid}"
 
     async def talk():
@@ -227,7 +215,7 @@ def test_websocket_streams_and_moves_the_handle(client, server):
     assert states >= 30, f"{states} state messages in 1 s"
     assert error.startswith("x:")
     # The page's socket closed: its handle was released; it was at the sent position before.
-    state = client.get(f"/api/sessions/{sid}/state").json()
+    state = http.get(f"/api/sessions/{sid}/state").json()
     assert not state["handle_active"]
 
     async def unknown():
@@ -281,16 +269,16 @@ def recomputed_metrics(csv_text: str, path: dict) -> dict:
 
 
 @pytest.mark.slow
-def test_full_trials_in_every_mode(client, server):
+def test_full_trials_in_every_mode(http, server):
     """Three handle-driven trials (one per mode) and an autopilot one, concurrently."""
     base = server
     runs = {}
     for mode in ("standalone", "shared", "impedance"):
-        sid = new_session(client, mode=mode)
-        client.post(f"/api/sessions/{sid}/trial", json={"action": "start", "volunteer_id": mode})
+        sid = new_session(http, mode=mode)
+        http.post(f"/api/sessions/{sid}/trial", json={"action": "start", "volunteer_id": mode})
         runs[mode] = sid
-    autopilot = new_session(client, mode="shared", autopilot=True)
-    client.post(f"/api/sessions/{autopilot}/trial", json={"action": "start"})
+    autopilot = new_session(http, mode="shared", autopilot=True)
+    http.post(f"/api/sessions/{autopilot}/trial", json={"action": "start"})
     threads, last = [], {}
     for mode, sid in runs.items():
         thread = threading.Thread(
@@ -303,15 +291,15 @@ def test_full_trials_in_every_mode(client, server):
     runs["autopilot"] = autopilot
     for mode, sid in runs.items():
         deadline = time.time() + 30
-        while (state := client.get(f"/api/sessions/{sid}/state").json())["metrics"] is None:
+        while (state := http.get(f"/api/sessions/{sid}/state").json())["metrics"] is None:
             assert time.time() < deadline, f"{mode}: {state['trial_status']}"
             time.sleep(0.2)
         assert state["trial_status"] == "completed" and state["loop_count"] == 4, mode
-        trial = client.get(f"/api/trials/{state['trial_id']}").json()
+        trial = http.get(f"/api/trials/{state['trial_id']}").json()
         assert trial["status"] == "completed"
         # Held real time over the trial (lenient: the test machine is shared).
         assert 0.8 < state["trial_time"] / (trial["ended_at"] - trial["started_at"]) < 1.02
         assert trial["metrics"]["complete"] and trial["metrics"]["loops_completed"] == 4
-        csv = client.get(f"/api/trials/{trial['id']}/samples.csv").text
+        csv = http.get(f"/api/trials/{trial['id']}/samples.csv").text
         assert trial["metrics"] == recomputed_metrics(csv, trial["path"]), mode
         assert trial["metrics"] == state["metrics"]

@@ -12,13 +12,12 @@ deliberate answer, not a fault, but the test counts any 5xx as a failure. Nothin
 from __future__ import annotations
 
 import itertools
-import signal
 from collections import Counter
 
 import httpx
 import pytest
 import schemathesis
-from conftest import start_demo
+from conftest import running_demo
 from hypothesis import HealthCheck, settings
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
@@ -47,19 +46,17 @@ the Allow header of a 405."""
 def server(tmp_path_factory):
     """Base URL of a demo server, with a live session and a recorded trial; the tally of the
     statuses the fuzzer got, printed at the end."""
-    process, base = start_demo(tmp_path_factory.mktemp("data"), "--max-sessions", "4")
-    with httpx.Client(base_url=base, timeout=10) as http:
-        sid = http.post("/api/sessions", json={}).json()["id"]
-        http.post(f"/api/sessions/{sid}/trial", json={"action": "start"})
-        trial_id = http.post(f"/api/sessions/{sid}/trial", json={"action": "stop"}).json()[
-            "trial_id"
-        ]
-    live = {"base": base, "session_id": sid, "trial_id": trial_id, "statuses": Counter()}
-    yield live
-    print(f"\nfuzz: {sum(live['statuses'].values())} requests, statuses {live['statuses']}")
-    process.send_signal(signal.SIGINT)
-    output = process.communicate(timeout=20)[0]
-    assert process.returncode == 0, output
+    with running_demo(tmp_path_factory.mktemp("data"), "--max-sessions", "4") as demo:
+        with httpx.Client(base_url=demo.base, timeout=10) as http:
+            sid = http.post("/api/sessions", json={}).json()["id"]
+            http.post(f"/api/sessions/{sid}/trial", json={"action": "start"})
+            stopped = http.post(f"/api/sessions/{sid}/trial", json={"action": "stop"}).json()
+        live = {
+            "base": demo.base, "session_id": sid, "trial_id": stopped["trial_id"],
+            "statuses": Counter(),
+        }  # fmt: skip
+        yield live
+        print(f"\nfuzz: {sum(live['statuses'].values())} requests, statuses {live['statuses']}")
 
 
 @pytest.fixture(scope="module")

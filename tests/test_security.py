@@ -11,14 +11,13 @@ from __future__ import annotations
 import asyncio
 import http.client
 import json
-import signal
 from pathlib import Path
 from urllib.parse import urlsplit
 
 import httpx
 import pytest
 import websockets
-from conftest import start_demo
+from conftest import running_demo
 
 from app.demo import access, is_loopback
 
@@ -70,12 +69,10 @@ def test_empty_token_is_refused(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     """Base URL of a demo server on 127.0.0.1 started with --token TOKEN, and its output."""
-    process, base = start_demo(tmp_path_factory.mktemp("data"), "--token", TOKEN)
-    yield base
-    process.send_signal(signal.SIGINT)
-    output = process.communicate(timeout=20)[0]
-    assert process.returncode == 0, output
-    assert "access token: the one given with --token" in output and TOKEN not in output
+    with running_demo(tmp_path_factory.mktemp("data"), "--token", TOKEN) as demo:
+        yield demo.base
+    assert "access token: the one given with --token" in demo.output
+    assert TOKEN not in demo.output
 
 
 def bearer(token: str = TOKEN) -> dict[str, str]:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import signal
 import threading
 import time
 
@@ -29,7 +28,7 @@ import numpy as np
 import pytest
 import viser
 import websockets
-from conftest import start_demo
+from conftest import running_demo
 
 from app.recording import Recorder
 from app.session import SessionManager
@@ -65,19 +64,8 @@ BAD_MESSAGES = [
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    process, base = start_demo(tmp_path_factory.mktemp("data"), "--max-sessions", "4")
-    yield base
-    process.send_signal(signal.SIGINT)
-    output = process.communicate(timeout=20)[0]
-    assert process.returncode == 0, output
-
-
-@pytest.fixture
-def http(server):
-    with httpx.Client(base_url=server, timeout=10) as client:
-        yield client
-        for session in client.get("/api/sessions").json():
-            client.delete(f"/api/sessions/{session['id']}")
+    with running_demo(tmp_path_factory.mktemp("data"), "--max-sessions", "4") as demo:
+        yield demo.base
 
 
 def ws_url(base: str, sid: str) -> str:
