@@ -31,6 +31,9 @@ playwright = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.browser
 
 CHROMIUM = "/usr/bin/chromium"
+PAGE_TIMEOUT_MS = 60_000
+"""How long a tab may take to show its GUI: software WebGL in two other tabs can hold both
+cores of the test machine for tens of seconds."""
 CHROMIUM_ARGS = [
     "--no-sandbox",
     "--disable-gpu",
@@ -52,7 +55,6 @@ def _free_port() -> int:
 
 
 def _wait(predicate: Callable[[], object], timeout: float, what: str) -> object:
-    print("WAIT", what, time.monotonic())
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         value = predicate()
@@ -150,7 +152,7 @@ def test_page_shows_the_arm_and_its_session(browser, viewer: Viewer) -> None:
     scene = viewer.tab_scene(client_id)
     assert scene is not None
     assert any(name.endswith("fr3_link7") for name in scene.arm.names)
-    page.get_by_text(f"session {session.id}").wait_for(timeout=20_000)
+    page.get_by_text(f"session {session.id}").wait_for(timeout=PAGE_TIMEOUT_MS)
     page.get_by_text("Law parameters").wait_for()
 
     def view_spread() -> bool:
@@ -206,7 +208,7 @@ def test_tabs_get_their_own_sessions_up_to_the_cap(browser, viewer: Viewer) -> N
     third = browser.new_context(viewport=VIEWPORT)
     page = third.new_page()
     page.goto(viewer.url)
-    page.get_by_text("Server full").first.wait_for(timeout=20_000)
+    page.get_by_text("Server full").first.wait_for(timeout=PAGE_TIMEOUT_MS)
     assert len(viewer.sessions()) == 2
     third.close()
     _close_tab(viewer, first, a)
