@@ -20,6 +20,7 @@ import argparse
 import ipaddress
 import secrets
 import signal
+import sys
 import threading
 from pathlib import Path
 from urllib.parse import quote
@@ -29,6 +30,8 @@ import uvicorn
 from app.api import WS_MAX_BYTES, create_app
 from app.recording import Recorder
 from app.session import SessionManager
+from robot.model import ModelError
+from robot.robot import Robot
 
 DB_NAME = "pbsc.sqlite3"
 
@@ -102,6 +105,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.token is not None and not args.token.strip():
         print("--token is empty")
+        return 2
+    try:
+        Robot(model=args.model)  # checked once here, not when the first tab connects
+    except ModelError as error:
+        print(f"pbsc demo: --model {args.model}: {error}", file=sys.stderr)
         return 2
     token, access_lines = access(args.host, args.token)
     recorder = Recorder(args.data / DB_NAME)

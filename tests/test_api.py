@@ -11,6 +11,8 @@ import asyncio
 import io
 import json
 import math
+import subprocess
+import sys
 import threading
 import time
 
@@ -303,3 +305,18 @@ def test_full_trials_in_every_mode(http, server):
         csv = http.get(f"/api/trials/{trial['id']}/samples.csv").text
         assert trial["metrics"] == recomputed_metrics(csv, trial["path"]), mode
         assert trial["metrics"] == state["metrics"]
+
+
+@pytest.mark.parametrize(
+    ("model", "message"),
+    [("nope.xml", "does not exist"), ("empty.xml", "lacks the hinge joint(s) fr3_joint1")],
+)
+def test_a_bad_model_stops_the_demo_at_start_with_a_message(tmp_path, model, message):
+    (tmp_path / "empty.xml").write_text("<mujoco><worldbody/></mujoco>")
+    result = subprocess.run(
+        [sys.executable, "-m", "app.cli", "demo", "--no-viewer", "--model",
+         str(tmp_path / model), "--data", str(tmp_path)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert f"pbsc demo: --model {tmp_path / model}: " in result.stderr and message in result.stderr
