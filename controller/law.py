@@ -66,6 +66,9 @@ class Law(ABC):
     """
 
     mode: str
+    rates_executed: bool = True
+    """eta_s is the performance of the executed v_s (then it is eta_exec too, not recomputed);
+    False where it rates something else (shared: the raw blend, eq. 5)."""
 
     def __init__(self, params: LawParams, path: Path) -> None:
         self.params = params
@@ -101,7 +104,10 @@ class Law(ABC):
         v_s, eta_s, factors_s, f_field = self._execute(
             xs, fs, v_h, v_r, eta_h, eta_r, goal, context
         )
-        eta_exec, factors_exec = self.performance(v_s, context)
+        if self.rates_executed:
+            eta_exec, factors_exec = eta_s, factors_s
+        else:
+            eta_exec, factors_exec = self.performance(v_s, context)
         self.v_prev = v_s
         return Command(
             np.array(v_h), np.array(v_r), np.array(v_s), goal.x_d, goal.s_near,
@@ -135,6 +141,7 @@ class Standalone(Law):
 
 class Shared(Law):
     mode = "shared"
+    rates_executed = False
 
     def __init__(self, params: LawParams, path: Path) -> None:
         super().__init__(params, path)
