@@ -30,14 +30,12 @@ What the person does (a force on the forearm, straight to the EE as `f_person`, 
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
-from controller.params import ParameterError
+from controller.params import ParameterError, RangedParams, ranged
 from controller.paths import Path
 
 HANDS = ("dominant", "non-dominant")
@@ -47,96 +45,62 @@ _TREMOR_BANDWIDTH_HZ = 2.0
 _NOISE_BLOCK = 1024
 
 
-def _param(default: float, low: float, high: float, unit: str, doc: str) -> Any:
-    return field(default=default, metadata={"range": (low, high), "unit": unit, "doc": doc})
-
-
 @dataclass(frozen=True, slots=True)
-class HandParams:
+class HandParams(RangedParams):
     """One hand of one volunteer; defaults are a typical healthy dominant hand."""
 
-    preferred_speed: float = _param(0.08, 0.02, 0.25, "m/s", "speed the person aims to move at")
-    speed_noise: float = _param(
+    preferred_speed: float = ranged(0.08, 0.02, 0.25, "m/s", "speed the person aims to move at")
+    speed_noise: float = ranged(
         0.15, 0.0, 1.0, "", "relative std of the desired speed, drawn per submovement"
     )
-    delay: float = _param(0.13, 0.0, 0.4, "s", "visual delay: the position seen is this old")
-    felt_delay: float = _param(
+    delay: float = ranged(0.13, 0.0, 0.4, "s", "visual delay: the position seen is this old")
+    felt_delay: float = ranged(
         0.05, 0.0, 0.2, "s", "proprioceptive delay: the velocity felt is this old"
     )
-    prediction: float = _param(
+    prediction: float = ranged(
         0.5, 0.0, 1.0, "", "share of the visual delay extrapolated with the felt velocity"
     )
-    lookahead: float = _param(0.02, 0.002, 0.1, "m", "distance ahead on the path aimed at")
-    radial_bias: float = _param(
+    lookahead: float = ranged(0.02, 0.002, 0.1, "m", "distance ahead on the path aimed at")
+    radial_bias: float = ranged(
         0.0, -0.5, 0.5, "", "relative error of the radius the person traces (-0.1: 10 % inside)"
     )
-    correction: float = _param(
+    correction: float = ranged(
         0.6, 0.0, 1.0, "", "share of the radial error corrected per submovement (0: no corrections)"
     )
-    aim_noise: float = _param(
+    aim_noise: float = ranged(
         0.12, 0.0, 1.0, "rad", "std of the push direction's error, drawn per submovement"
     )
-    submovement_min: float = _param(0.15, 0.05, 1.0, "s", "shortest interval between re-aims")
-    submovement_max: float = _param(0.30, 0.05, 1.0, "s", "longest interval between re-aims")
-    effort: float = _param(
+    submovement_min: float = ranged(0.15, 0.05, 1.0, "s", "shortest interval between re-aims")
+    submovement_max: float = ranged(0.30, 0.05, 1.0, "s", "longest interval between re-aims")
+    effort: float = ranged(
         70.0, 5.0, 400.0, "N s/m", "initial force per unit desired speed (the person's guess)"
     )
-    resist_gain: float = _param(
+    resist_gain: float = ranged(
         25.0, 0.0, 80.0, "N s/m", "extra force per m/s of felt shortfall (0: off)"
     )
-    surge_gain: float = _param(
+    surge_gain: float = ranged(
         0.6, 0.0, 3.0, "", "growth rate of effort with the felt speed deficit (0: no surges)"
     )
-    let_go: float = _param(
+    let_go: float = ranged(
         0.4, 0.0, 0.9, "", "share of effort dropped when the robot feels too fast (0: off)"
     )
-    comfort_ratio: float = _param(
+    comfort_ratio: float = ranged(
         1.5, 1.0, 5.0, "", "felt speed, in preferred speeds, above which the person lets go"
     )
-    muscle_tau: float = _param(0.05, 0.005, 0.3, "s", "time constant of the force's rise and fall")
-    max_force: float = _param(20.0, 2.0, 50.0, "N", "largest force the person will push with")
-    tremor: float = _param(0.3, 0.0, 5.0, "N", "std of the physiological tremor per axis")
-    tremor_hz: float = _param(9.0, 3.0, 15.0, "Hz", "centre frequency of the tremor")
+    muscle_tau: float = ranged(0.05, 0.005, 0.3, "s", "time constant of the force's rise and fall")
+    max_force: float = ranged(20.0, 2.0, 50.0, "N", "largest force the person will push with")
+    tremor: float = ranged(0.3, 0.0, 5.0, "N", "std of the physiological tremor per axis")
+    tremor_hz: float = ranged(9.0, 3.0, 15.0, "Hz", "centre frequency of the tremor")
+
+    kind = "hand parameter"
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            low, high = f.metadata["range"]
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ParameterError(f"{f.name} must be a number, got {value!r}")
-            if not (math.isfinite(value) and low <= value <= high):
-                raise ParameterError(f"{f.name} = {value!r} is out of range [{low:g}, {high:g}]")
-            object.__setattr__(self, f.name, float(value))
+        self._check_ranges()
         if self.submovement_max < self.submovement_min:
             raise ParameterError(
                 f"submovement_max = {self.submovement_max!r} is out of range "
                 f"[{self.submovement_min:g}, 1] (must be >= submovement_min)"
             )
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> HandParams:
-        """Build from field names (missing ones take their default); an unknown name is refused."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        for key in values:
-            if key not in known:
-                raise ParameterError(f"unknown hand parameter {key!r}")
-        return cls(**values)
-
-    def replace(self, **changes: Any) -> HandParams:
-        """A copy with some fields changed (validated like the constructor)."""
-        return self.from_dict({**self.as_dict(), **changes})
-
-    def as_dict(self) -> dict[str, float]:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-
-    @classmethod
-    def table(cls) -> list[dict[str, Any]]:
-        """One row per parameter: name, default, range, unit, doc (for the docs)."""
-        return [
-            {"name": f.name, "default": f.default, "range": f.metadata["range"],
-             "unit": f.metadata["unit"], "doc": f.metadata["doc"]}
-            for f in dataclasses.fields(cls)
-        ]  # fmt: skip
 
 
 def _tremor_coefficients(std: float, hz: float, dt: float) -> tuple[float, float, float]:

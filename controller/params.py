@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar, Self
 
 MODES = ("standalone", "shared", "impedance")
 
@@ -19,43 +19,21 @@ class ParameterError(ValueError):
     """A parameter is unknown, of the wrong type, or out of its range."""
 
 
-def _param(default: float | bool, low: float, high: float, unit: str, doc: str) -> Any:
+def ranged(default: float | bool, low: float, high: float, unit: str, doc: str) -> Any:
+    """A dataclass field with its range [low, high], unit and meaning, for `RangedParams`."""
     return field(default=default, metadata={"range": (low, high), "unit": unit, "doc": doc})
 
 
-@dataclass(frozen=True, slots=True)
-class LawParams:
-    """Parameters of the law; defaults are the paper's (Sec. 3.1) and DESIGN.md's."""
+class RangedParams:
+    """What a frozen dataclass of `ranged` fields shares: range checks on construction, a
+    mapping form and a table of the fields. Used by `LawParams` and the volunteers' hands."""
 
-    mass: float = _param(1.0, 1e-3, 100.0, "kg", "virtual mass M of the admittance, eq. (2)")
-    damping: float = _param(
-        83.3, 1e-3, 1e4, "N s/m", "virtual damping B of the admittance, eq. (2)"
-    )
-    force_deadband: float = _param(
-        0.0, 0.0, 50.0, "N", "force norm below which the admittance sees zero force"
-    )
-    attraction: float = _param(1.0, 0.0, 100.0, "1/s", "attraction gain K_a of eq. (3)")
-    dilation: float = _param(1.02, 1.0001, 10.0, "", "sphere dilation index lambda, Sec. 2.4")
-    rho_min: float = _param(0.015, 1e-4, 1.0, "m", "minimum radius rho_min of the sphere S")
-    smoothness_weight: float = _param(0.5, 0.0, 1.0, "", "weight w_1 of smoothness, eq. (6)")
-    directness_weight: float = _param(0.5, 0.0, 1.0, "", "weight w_2 of directness, eq. (6)")
-    smoothness_slope: float = _param(1.0, 0.0, 100.0, "1/rad", "slope C_1 of smoothness, eq. (7)")
-    directness_slope: float = _param(1.0, 0.0, 100.0, "1/rad", "slope C_2 of directness, eq. (8)")
-    cutoff_hz: float = _param(5.0, 0.01, 500.0, "Hz", "cut-off f_c of the low-pass on v_s")
-    v_max: float = _param(0.20, 1e-3, 2.0, "m/s", "saturation of the norm of v_s")
-    input_gate: bool = _param(True, 0, 1, "", "shared mode moves only while |f| > input_threshold")
-    input_threshold: float = _param(
-        1.0, 0.0, 50.0, "N", "|f| above which the person contributes (gate, IC assistance, IL)"
-    )
-    tunnel_radius: float = _param(0.005, 0.0, 0.5, "m", "IC: radius r_t of the force-free tunnel")
-    normal_stiffness: float = _param(300.0, 0.0, 1e4, "N/m", "IC: spring K_n toward the path")
-    normal_damping: float = _param(10.0, 0.0, 1e3, "N s/m", "IC: damping on the normal velocity")
-    tangential_force: float = _param(
-        2.0, 0.0, 50.0, "N", "IC: assistance F_t along the direction of travel"
-    )
-    dt: float = _param(0.001, 1e-5, 0.1, "s", "control period")
+    __slots__ = ()
+    kind: ClassVar[str] = "parameter"
+    """How the refusal of an unknown name calls a field ("unknown <kind> 'x'")."""
 
-    def __post_init__(self) -> None:
+    def _check_ranges(self) -> None:
+        """Refuse a value of the wrong type or out of its range; store numbers as floats."""
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             low, high = f.metadata["range"]
@@ -68,29 +46,28 @@ class LawParams:
             if not (math.isfinite(value) and low <= value <= high):
                 raise ParameterError(f"{f.name} = {value!r} is out of range [{low:g}, {high:g}]")
             object.__setattr__(self, f.name, float(value))
-        if self.smoothness_weight + self.directness_weight <= 0.0:
-            raise ParameterError("smoothness_weight + directness_weight must be > 0, got 0")
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> LawParams:
-        """Build from a mapping of field names; an unknown name is refused, naming it."""
+    def from_dict(cls, values: dict[str, Any]) -> Self:
+        """Build from a mapping of field names (missing ones take their default); an unknown
+        name is refused, naming it."""
         known = {f.name for f in dataclasses.fields(cls)}
         for key in values:
             if key not in known:
                 names = ", ".join(sorted(known))
-                raise ParameterError(f"unknown parameter {key!r}; known: {names}")
+                raise ParameterError(f"unknown {cls.kind} {key!r}; known: {names}")
         return cls(**values)
 
-    def replace(self, **changes: Any) -> LawParams:
+    def replace(self, **changes: Any) -> Self:
         """A copy with some fields changed (validated like the constructor)."""
         return self.from_dict({**self.as_dict(), **changes})
 
-    def as_dict(self) -> dict[str, float | bool]:
+    def as_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
     @classmethod
     def table(cls) -> list[dict[str, Any]]:
-        """One row per parameter: name, default, range, unit, doc (for GUIs and docs)."""
+        """One row per field: name, default, range, unit, doc (for GUIs and docs)."""
         return [
             {
                 "name": f.name,
@@ -101,3 +78,41 @@ class LawParams:
             }
             for f in dataclasses.fields(cls)
         ]
+
+
+@dataclass(frozen=True, slots=True)
+class LawParams(RangedParams):
+    """Parameters of the law; defaults are the paper's (Sec. 3.1) and DESIGN.md's."""
+
+    mass: float = ranged(1.0, 1e-3, 100.0, "kg", "virtual mass M of the admittance, eq. (2)")
+    damping: float = ranged(
+        83.3, 1e-3, 1e4, "N s/m", "virtual damping B of the admittance, eq. (2)"
+    )
+    force_deadband: float = ranged(
+        0.0, 0.0, 50.0, "N", "force norm below which the admittance sees zero force"
+    )
+    attraction: float = ranged(1.0, 0.0, 100.0, "1/s", "attraction gain K_a of eq. (3)")
+    dilation: float = ranged(1.02, 1.0001, 10.0, "", "sphere dilation index lambda, Sec. 2.4")
+    rho_min: float = ranged(0.015, 1e-4, 1.0, "m", "minimum radius rho_min of the sphere S")
+    smoothness_weight: float = ranged(0.5, 0.0, 1.0, "", "weight w_1 of smoothness, eq. (6)")
+    directness_weight: float = ranged(0.5, 0.0, 1.0, "", "weight w_2 of directness, eq. (6)")
+    smoothness_slope: float = ranged(1.0, 0.0, 100.0, "1/rad", "slope C_1 of smoothness, eq. (7)")
+    directness_slope: float = ranged(1.0, 0.0, 100.0, "1/rad", "slope C_2 of directness, eq. (8)")
+    cutoff_hz: float = ranged(5.0, 0.01, 500.0, "Hz", "cut-off f_c of the low-pass on v_s")
+    v_max: float = ranged(0.20, 1e-3, 2.0, "m/s", "saturation of the norm of v_s")
+    input_gate: bool = ranged(True, 0, 1, "", "shared mode moves only while |f| > input_threshold")
+    input_threshold: float = ranged(
+        1.0, 0.0, 50.0, "N", "|f| above which the person contributes (gate, IC assistance, IL)"
+    )
+    tunnel_radius: float = ranged(0.005, 0.0, 0.5, "m", "IC: radius r_t of the force-free tunnel")
+    normal_stiffness: float = ranged(300.0, 0.0, 1e4, "N/m", "IC: spring K_n toward the path")
+    normal_damping: float = ranged(10.0, 0.0, 1e3, "N s/m", "IC: damping on the normal velocity")
+    tangential_force: float = ranged(
+        2.0, 0.0, 50.0, "N", "IC: assistance F_t along the direction of travel"
+    )
+    dt: float = ranged(0.001, 1e-5, 0.1, "s", "control period")
+
+    def __post_init__(self) -> None:
+        self._check_ranges()
+        if self.smoothness_weight + self.directness_weight <= 0.0:
+            raise ParameterError("smoothness_weight + directness_weight must be > 0, got 0")
