@@ -59,7 +59,7 @@ from app.station import (
 from app.volunteer import default_volunteer
 from controller import LawParams, ParameterError
 from controller.params import MODES
-from controller.vec import EPS
+from controller.vec import EPS, angle, norm
 from robot.robot import Robot
 
 HANDS = ("dominant", "non-dominant")
@@ -541,11 +541,9 @@ class Session:
 
 def _disagreement(v_h: np.ndarray, v_s: np.ndarray) -> float | None:
     """100 angle(v_h, v_s) / pi (%), None when either command is zero."""
-    a, b = np.asarray(v_h, dtype=float), np.asarray(v_s, dtype=float)
-    if np.linalg.norm(a) < EPS or np.linalg.norm(b) < EPS:
+    if norm(v_h) < EPS or norm(v_s) < EPS:
         return None
-    angle = math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
-    return 100.0 * angle / math.pi
+    return 100.0 * angle(v_h, v_s) / math.pi
 
 
 @functools.cache

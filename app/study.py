@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import pathlib
 import sqlite3
 import sys
@@ -33,10 +32,15 @@ from app.population import PopulationError, VolunteerSpec, draw_population, load
 from app.station import SAMPLE_COLUMNS, LoopCounter, Station, trace_from_samples
 from app.volunteer import HANDS, HandParams, Volunteer
 from controller import LawParams, path_from_dict
-from controller.metrics import MetricParams, TrialMetrics, loop_boundaries, trial_metrics
+from controller.metrics import (
+    MetricParams,
+    TrialMetrics,
+    disagreement_series,
+    loop_boundaries,
+    trial_metrics,
+)
 from controller.params import MODES, ParameterError
 from controller.paths import Path
-from controller.vec import EPS
 
 DECIMATION = 10
 """Every 10th sample (100 Hz) is kept for the figures; metrics use every sample."""
@@ -172,15 +176,13 @@ def record_from_rows(
     if len(marks) >= 2:
         analysed[marks[0] : marks[-1]] = 1.0
     v_h, v_s = trace.v_h[::DECIMATION], trace.v_s[::DECIMATION]
-    both = (np.linalg.norm(v_h, axis=1) > EPS) & (np.linalg.norm(v_s, axis=1) > EPS)
-    angle = np.arctan2(np.linalg.norm(np.cross(v_h, v_s), axis=1), np.einsum("ij,ij->i", v_h, v_s))
     samples = {
         "t": trace.t[::DECIMATION].copy(),
         "x": trace.x[::DECIMATION, 0].copy(),
         "y": trace.x[::DECIMATION, 1].copy(),
         "force": np.linalg.norm(trace.f[::DECIMATION], axis=1),
         "eta_exec": trace.eta_exec[::DECIMATION].copy(),
-        "disagreement": np.where(both, 100.0 * angle / math.pi, np.nan),
+        "disagreement": disagreement_series(v_h, v_s),
         "analysed": analysed[::DECIMATION],
     }
     duration = float(trace.t[-1] - trace.t[0]) if len(rows) else 0.0

@@ -151,14 +151,18 @@ def rmspe(path: Path, x: np.ndarray) -> float:
     return 100.0 * math.sqrt(float(np.mean(error**2)))
 
 
+def disagreement_series(v_h: np.ndarray, v_s: np.ndarray) -> np.ndarray:
+    """100 angle(v_h, v_s) / pi (%) per sample of (N, 3) commands; NaN where either is zero."""
+    both = (np.linalg.norm(v_h, axis=1) > EPS) & (np.linalg.norm(v_s, axis=1) > EPS)
+    angles = np.arctan2(np.linalg.norm(np.cross(v_h, v_s), axis=1), np.einsum("ij,ij->i", v_h, v_s))
+    return np.where(both, 100.0 * angles / math.pi, math.nan)
+
+
 def disagreement(v_h: np.ndarray, v_s: np.ndarray) -> float:
     """Mean of 100 angle(v_h, v_s) / pi over samples where both are non-zero (%)."""
-    both = (np.linalg.norm(v_h, axis=1) > EPS) & (np.linalg.norm(v_s, axis=1) > EPS)
-    if not np.any(both):
-        return math.nan
-    a, b = v_h[both], v_s[both]
-    angles = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))
-    return float(100.0 * np.mean(angles) / math.pi)
+    series = disagreement_series(v_h, v_s)
+    defined = series[~np.isnan(series)]
+    return float(np.mean(defined)) if len(defined) else math.nan
 
 
 def command_variation(

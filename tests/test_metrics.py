@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controller import Circle, ParameterError, Polyline
-from controller.metrics import MetricParams, Trace, trial_metrics
+from controller.metrics import MetricParams, Trace, disagreement_series, trial_metrics
 
 CIRCLE = Circle((0.0, 0.0, 0.0), 0.05)
 DT = 1e-3
@@ -71,6 +71,12 @@ def test_disagreement_is_the_normalised_angle_between_v_h_and_v_s():
     m = trial_metrics(circle_trace(v_h=rotated), CIRCLE)
     assert m.disagreement == pytest.approx(50.0)
     assert m.contribution == pytest.approx(math.sqrt(2) * 2 * math.pi * 0.05 / 3.0)
+    series = disagreement_series(
+        np.array([[1.0, 0, 0], [1.0, 0, 0], [0.0, 0, 0]]),
+        np.array([[0.0, 2, 0], [-1.0, 0, 0], [1.0, 0, 0]]),
+    )
+    np.testing.assert_allclose(series[:2], [50.0, 100.0])
+    assert np.isnan(series[2])
     zero = circle_trace(v_h=np.zeros_like(base.v_h))
     assert math.isnan(trial_metrics(zero, CIRCLE).disagreement)  # never both non-zero
 
