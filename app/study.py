@@ -35,6 +35,7 @@ from controller import LawParams, path_from_dict
 from controller.metrics import (
     MetricParams,
     TrialMetrics,
+    analysed_loops,
     disagreement_series,
     loop_boundaries,
     trial_metrics,
@@ -171,10 +172,8 @@ def record_from_rows(
     """Metrics of recorded rows, and the decimated series the report plots."""
     trace = trace_from_samples(rows)
     metrics = trial_metrics(trace, path, params)
-    analysed = np.zeros(len(rows))
-    marks = [0, *loop_boundaries(path.progress(trace.x), params.loops)][params.discard :]
-    if len(marks) >= 2:
-        analysed[marks[0] : marks[-1]] = 1.0
+    bounds = loop_boundaries(path.progress(trace.x), params.loops)
+    analysed = analysed_loops(bounds, len(rows), params)[1].astype(float)
     v_h, v_s = trace.v_h[::DECIMATION], trace.v_s[::DECIMATION]
     samples = {
         "t": trace.t[::DECIMATION].copy(),

@@ -179,15 +179,22 @@ def command_variation(
     return _percent(np.abs(now - past) > params.variation_ratio * past)
 
 
+def analysed_loops(bounds: list[int], n: int, params: MetricParams) -> tuple[list[int], np.ndarray]:
+    """From the loop boundaries of `n` samples: the sample indices that start and end the
+    analysed loops (the first `discard` loops left out), and the (n,) mask of their samples."""
+    marks = [0, *bounds][params.discard :]
+    mask = np.zeros(n, dtype=bool)
+    if marks:
+        mask[marks[0] : marks[-1]] = True
+    return marks, mask
+
+
 def trial_metrics(trace: Trace, path: Path, params: MetricParams | None = None) -> TrialMetrics:
     """Every metric of DESIGN.md over the analysed loops of `trace` on `path`."""
     params = params or MetricParams()
     bounds = loop_boundaries(path.progress(trace.x), params.loops)
     complete = len(bounds) == params.loops
-    marks = [0, *bounds][params.discard :]
-    sel = np.zeros(len(trace.t), dtype=bool)
-    if marks:
-        sel[marks[0] : marks[-1]] = True
+    marks, sel = analysed_loops(bounds, len(trace.t), params)
     loop_times = tuple(float(trace.t[b] - trace.t[a]) for a, b in pairwise(marks))
     force = np.linalg.norm(trace.f, axis=1)
     force_mean, force_std = _mean_std(force[sel])
