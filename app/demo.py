@@ -125,26 +125,28 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    api_url = f"http://{args.host}:{args.api_port}"
+    feedback_url = f"{api_url}/feedback"
+    if token is not None:
+        feedback_url += f"?token={quote(token, safe='')}"
+    viewer = None
+    if not args.no_viewer:
+        # Imported here: `--no-viewer` runs without loading Viser. Started before REST, so that
+        # everything is loaded before the first session freezes the heap (app.session).
+        from app.viewer import Viewer
+
+        viewer = Viewer(manager, args.host, args.viser_port, feedback_url)
+        viewer.start()
     api_thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
     api_thread.start()
     while not server.started and api_thread.is_alive():
         api_thread.join(timeout=0.05)
-    viewer = None
     status = 0
     if not server.started:
         print(f"cannot serve on {args.host}:{args.api_port} (port in use?)")
         status = 1
     else:
-        api_url = f"http://{args.host}:{args.api_port}"
-        feedback_url = f"{api_url}/feedback"
-        if token is not None:
-            feedback_url += f"?token={quote(token, safe='')}"
-        if not args.no_viewer:
-            # Imported here: `--no-viewer` runs without loading Viser.
-            from app.viewer import Viewer
-
-            viewer = Viewer(manager, args.host, args.viser_port, feedback_url)
-            viewer.start()
+        if viewer is not None:
             print(f"3-D view and GUI:          http://{args.host}:{args.viser_port}")
         print(f"feedback page and REST:    {api_url}  (API docs: {api_url}/docs)")
         for line in access_lines:

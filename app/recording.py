@@ -1,4 +1,4 @@
-"""Trials and their samples in SQLite (WAL), written by one recorder thread.
+"""Trials and their samples in SQLite (WAL), written by a writer process of their own.
 
 Schema (read by the study's engineers; kept exactly):
 
@@ -12,24 +12,34 @@ started_at / ended_at are Unix times (s); status is 'running' | 'completed' | 's
 controller.metrics.TrialMetrics.as_dict() with non-finite values as null. k counts the samples of
 a trial from 0; t (s) is the time since the trial's start.
 
-The loop threads only hand blocks of rows to `append` (a queue put); the recorder thread commits
-whatever it has at least every COMMIT_PERIOD, so a killed server loses at most that much plus
-one block. Trials left 'running' by a killed server are marked 'interrupted' on the next start,
-with everything recorded kept and their metrics computed. If the database cannot be opened or
-written (read-only folder, full disk), `ok` turns False with a `message`, rows are dropped
-instead of written, and nothing else changes: the live app keeps running.
+The loop threads only hand blocks of rows to `append` (a queue put). A feeder thread pipes them
+to the recorder's writer process (`python -m app.recording`), which commits whatever it has at
+least every COMMIT_PERIOD and computes each ended trial's metrics; a listener thread brings back
+the metrics, flushes and status. The writing is out of the server's process so that it never
+holds the GIL the 1 kHz loops need (docs/soak.md: p99 step lateness 3.5-8 ms with an in-process
+writer, 1.0-1.5 ms without). A killed server loses at most what was queued but not yet piped (the
+writer, in a session of its own, writes what it received and ends); trials it left 'running' are
+marked 'interrupted' on the next start, with everything recorded kept and their metrics
+computed. If the database cannot be opened or written (read-only folder, full disk, past
+`max_bytes`), `ok` turns False with a `message`, rows are dropped instead of written, and nothing
+else changes: the live app keeps running.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
+import os
 import queue
 import sqlite3
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import closing
+from multiprocessing.connection import Connection
 from pathlib import Path as FilePath
 from typing import Any
 
@@ -41,6 +51,8 @@ from controller.metrics import trial_metrics
 
 COMMIT_PERIOD = 0.2
 """Longest wall time (s) between two commits while rows are waiting."""
+WRITER_START_TIMEOUT = 30.0
+"""Wall time (s) a new recorder waits for its writer process to be up."""
 
 _COLUMNS_SQL = ", ".join(f'"{name}" REAL' for name in SAMPLE_COLUMNS)
 SCHEMA = f"""
@@ -90,25 +102,49 @@ def metrics_of(rows: np.ndarray, path: Path) -> dict[str, Any] | None:
 
 
 class Recorder:
-    """The one writer of the database at `db_path` (None: recording off from the start)."""
+    """The one writer of the database at `db_path` (None: recording off from the start).
 
-    def __init__(self, db_path: str | FilePath | None) -> None:
+    `max_bytes` caps the database's size: past it, writes fail as on a full disk (a quota)."""
+
+    def __init__(self, db_path: str | FilePath | None, max_bytes: int | None = None) -> None:
         self.db_path = None if db_path is None else FilePath(db_path)
         self.ok = False
         self.message = "recording is off (no database)"
-        self._queue: queue.Queue = queue.Queue()
         self._id_lock = threading.Lock()
         self._next_id = 1
-        self._buffers: dict[int, list[np.ndarray]] = {}
-        self._counts: dict[int, int] = {}
-        self._db: sqlite3.Connection | None = None
         if self.db_path is not None:
             try:
                 self._open()
             except (sqlite3.Error, OSError) as error:
-                self._fail(f"cannot open {self.db_path}", error)
-        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
-        self._thread.start()
+                self.message = _failure(f"cannot open {self.db_path}", error)
+        self._items: queue.Queue = queue.Queue()
+        self._answers: dict[int, Callable[[Any], None]] = {}
+        self._tokens = itertools.count()
+        items_r, items_w = os.pipe()
+        replies_r, replies_w = os.pipe()
+        self._writer = subprocess.Popen(
+            [sys.executable, "-m", "app.recording", str(items_r), str(replies_w),
+             "" if not self.ok else str(self.db_path), "" if max_bytes is None else str(max_bytes)],
+            pass_fds=(items_r, replies_w), start_new_session=True,
+        )  # fmt: skip
+        os.close(items_r)
+        os.close(replies_w)
+        self._feeder = threading.Thread(
+            target=self._feed, args=(Connection(items_w, readable=False),),
+            name="recorder-feed", daemon=True,
+        )  # fmt: skip
+        self._listener = threading.Thread(
+            target=self._listen, args=(Connection(replies_r, writable=False),),
+            name="recorder", daemon=True,
+        )  # fmt: skip
+        self._ready = threading.Event()
+        self._feeder.start()
+        self._listener.start()
+        if not self._ready.wait(WRITER_START_TIMEOUT):
+            self.ok = False
+            self.message = (
+                f"not recording: the writer process did not start in {WRITER_START_TIMEOUT} s"
+            )
 
     # Any thread ------------------------------------------------------------------------------
 
@@ -129,35 +165,39 @@ class Recorder:
             trial_id, session_id, volunteer_id, hand, mode, time.time(), None, "running",
             json.dumps(params), json.dumps(path), None,
         )  # fmt: skip
-        self._queue.put(("begin", values))
+        self._items.put(("begin", values))
         return trial_id
 
     def append(self, trial_id: int, rows: np.ndarray) -> None:
         """Queue rows of trial `trial_id`, in SAMPLE_COLUMNS order, in recording order."""
-        self._queue.put(("rows", trial_id, rows))
+        self._items.put(("rows", trial_id, rows))
 
     def end_trial(
         self,
         trial_id: int,
         status: str,
         path: Path,
-        on_metrics: Callable[[dict[str, Any]], None] | None = None,
+        on_metrics: Callable[[dict[str, Any] | None], None] | None = None,
     ) -> None:
-        """Queue the end of a trial: its metrics are computed from its rows (in the recorder
-        thread) and stored with `status`; `on_metrics` then receives them."""
-        self._queue.put(("end", trial_id, status, time.time(), path, on_metrics))
+        """Queue the end of a trial: its metrics are computed from its rows (in the writer
+        process) and stored with `status`; `on_metrics` then receives them (recorder thread)."""
+        self._items.put(("end", trial_id, status, time.time(), path, self._answer(on_metrics)))
 
     def flush(self, timeout: float = 5.0) -> bool:
         """Wait until everything queued so far is written; False on timeout."""
         done = threading.Event()
-        self._queue.put(("flush", done))
+        self._items.put(("flush", self._answer(lambda _: done.set())))
         return done.wait(timeout)
 
     def close(self) -> None:
         """Write everything queued, then close the database; idempotent."""
-        if self._thread.is_alive():
-            self._queue.put(("close",))
-            self._thread.join(timeout=10.0)
+        if self._feeder.is_alive():
+            self._items.put(("close",))
+        try:
+            self._writer.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            self._writer.kill()
+        self._listener.join(timeout=10.0)
 
     def trials(self) -> list[dict[str, Any]]:
         """Every trial's row (metadata; params, path and metrics decoded), newest first."""
@@ -189,14 +229,20 @@ class Recorder:
         blocks of `block` rows; the database is opened now, so errors raise here."""
         return _csv_blocks(self._reader(), trial_id, block)
 
-    # Recorder thread -------------------------------------------------------------------------
+    def _answer(self, callback: Callable[[Any], None] | None) -> int | None:
+        """A token the writer's reply will carry, to call `callback` with its payload."""
+        if callback is None:
+            return None
+        token = next(self._tokens)
+        self._answers[token] = callback
+        return token
 
     def _open(self) -> None:
+        """Create or check the database, mark trials a killed server left 'running' as
+        'interrupted' and take the next trial id; the writer process then opens it again."""
         self.db_path.parent.mkdir(parents=True, exist_ok=True)
-        db = sqlite3.connect(self.db_path, check_same_thread=False, isolation_level=None)
-        try:
+        with closing(sqlite3.connect(self.db_path, isolation_level=None)) as db:
             db.execute("PRAGMA journal_mode=WAL")
-            db.execute("PRAGMA synchronous=NORMAL")
             db.executescript(SCHEMA)
             columns = [row[1] for row in db.execute("PRAGMA table_info(samples)")][2:]
             if columns != list(SAMPLE_COLUMNS):
@@ -205,88 +251,149 @@ class Recorder:
                     "its samples table has other columns than this pbsc records; "
                     "give another data folder"
                 )
-            self._mark_interrupted(db)
+            _mark_interrupted(db)
             (last,) = db.execute("SELECT COALESCE(MAX(id), 0) FROM trials").fetchone()
-        except sqlite3.Error:
-            db.close()
-            raise
         self._next_id = last + 1
-        self._db = db
         self.ok = True
         self.message = f"recording to {self.db_path}"
 
-    def _mark_interrupted(self, db: sqlite3.Connection) -> None:
-        """Trials a killed server left 'running' become 'interrupted', with their metrics."""
-        running = db.execute(
-            "SELECT id, started_at, path_json FROM trials WHERE status = 'running'"
-        ).fetchall()
-        for trial_id, started_at, path_json in running:
-            rows = _read_samples(db, trial_id)
-            metrics = metrics_of(rows, path_from_dict(json.loads(path_json)))
-            ended_at = started_at + (float(rows[-1, 0]) if len(rows) else 0.0)
-            db.execute(
-                "UPDATE trials SET status = 'interrupted', ended_at = ?, metrics_json = ? "
-                "WHERE id = ?",
-                (ended_at, None if metrics is None else json.dumps(metrics), trial_id),
-            )
+    def _reader(self) -> sqlite3.Connection:
+        """A fresh read connection (WAL lets it read while the writer writes)."""
+        if not self.ok or self.db_path is None:
+            raise RecordingUnavailable(self.message)
+        try:
+            return sqlite3.connect(f"file:{self.db_path}?mode=ro", uri=True)
+        except sqlite3.Error as error:
+            raise RecordingUnavailable(f"cannot read {self.db_path}: {error}") from error
 
-    def _fail(self, what: str, error: Exception) -> None:
-        self.ok = False
-        self.message = f"not recording: {what}: {error}"
-        if self._db is not None:
-            try:
-                self._db.close()
-            except sqlite3.Error:
-                pass
-            self._db = None
+    # Recorder threads: to and from the writer process -----------------------------------------
 
-    def _run(self) -> None:
-        pending: list[tuple] = []
-        last_commit = time.monotonic()
-        while True:
-            try:
-                item = self._queue.get(timeout=COMMIT_PERIOD / 2)
-            except queue.Empty:
-                item = None
-            if item is not None:
-                pending.append(item)
-            if item is None or item[0] in ("flush", "close", "end"):
-                due = True
-            else:
-                due = time.monotonic() - last_commit >= COMMIT_PERIOD
-            if due and pending:
-                self._write(pending)
-                pending = []
-                last_commit = time.monotonic()
-            if item is not None and item[0] == "close":
-                if self._db is not None:
-                    self._db.close()
-                    self._db = None
-                return
+    def _feed(self, items: Connection) -> None:
+        """Send the queued items to the writer (pickled; a full pipe blocks this thread only)."""
+        with items:
+            while True:
+                item = self._items.get()
+                try:
+                    items.send(item)
+                except OSError:  # the writer is gone; the listener says so
+                    return
+                if item[0] == "close":
+                    return
 
-    def _write(self, items: list[tuple]) -> None:
+    def _listen(self, replies: Connection) -> None:
+        """Apply the writer's replies: status changes, flushes done, metrics."""
+        with replies:
+            while True:
+                try:
+                    reply = replies.recv()
+                except (EOFError, OSError):
+                    code = self._writer.wait()
+                    if code != 0:
+                        self.ok = False
+                        self.message = f"not recording: the writer process ended (exit {code})"
+                    return
+                kind = reply[0]
+                if kind == "ready":
+                    self._ready.set()
+                elif kind == "status":
+                    self.ok, self.message = reply[1], reply[2]
+                elif kind == "answer":
+                    self._answers.pop(reply[1])(reply[2])
+
+
+def _failure(what: str, error: Exception) -> str:
+    return f"not recording: {what}: {error}"
+
+
+def _mark_interrupted(db: sqlite3.Connection) -> None:
+    """Trials a killed server left 'running' become 'interrupted', with their metrics."""
+    running = db.execute(
+        "SELECT id, started_at, path_json FROM trials WHERE status = 'running'"
+    ).fetchall()
+    for trial_id, started_at, path_json in running:
+        rows = _read_samples(db, trial_id)
+        metrics = metrics_of(rows, path_from_dict(json.loads(path_json)))
+        ended_at = started_at + (float(rows[-1, 0]) if len(rows) else 0.0)
+        db.execute(
+            "UPDATE trials SET status = 'interrupted', ended_at = ?, metrics_json = ? WHERE id = ?",
+            (ended_at, None if metrics is None else json.dumps(metrics), trial_id),
+        )
+
+
+# The writer process ------------------------------------------------------------------------------
+
+
+def _writer_main(items: Connection, replies: Connection, writer: _Writer) -> None:
+    """Write what `items` brings until told to close, or until the server that sends them is
+    gone (closed, or killed): what arrived is then written and the process ends."""
+    pending: list[tuple] = []
+    last_commit = time.monotonic()
+    while True:
+        try:
+            item = items.recv() if items.poll(COMMIT_PERIOD / 2) else None
+        except EOFError:
+            item = ("close",)
+        if item is not None:
+            pending.append(item)
+        if item is None or item[0] in ("flush", "close", "end"):
+            due = True
+        else:
+            due = time.monotonic() - last_commit >= COMMIT_PERIOD
+        if due and pending:
+            writer.write(pending)
+            pending = []
+            last_commit = time.monotonic()
+        if item is not None and item[0] == "close":
+            writer.close()
+            return
+
+
+class _Writer:
+    """The database connection of the writer process, and each running trial's rows (for its
+    metrics at its end)."""
+
+    def __init__(
+        self, db_path: FilePath | None, max_bytes: int | None, replies: Connection
+    ) -> None:
+        self.db_path = db_path
+        self.replies = replies
+        self.buffers: dict[int, list[np.ndarray]] = {}
+        self.counts: dict[int, int] = {}
+        self.db: sqlite3.Connection | None = None
+        if db_path is None:
+            return
+        try:
+            self.db = sqlite3.connect(db_path, isolation_level=None)
+            self.db.execute("PRAGMA synchronous=NORMAL")
+            if max_bytes is not None:
+                (page,) = self.db.execute("PRAGMA page_size").fetchone()
+                self.db.execute(f"PRAGMA max_page_count = {max(1, int(max_bytes) // page)}")
+        except sqlite3.Error as error:
+            self.fail(f"cannot open {db_path}", error)
+
+    def write(self, items: list[tuple]) -> None:
         """Apply queued items in one transaction; then answer flushes and metrics callbacks."""
-        callbacks: list[tuple[Callable, dict]] = []
+        answers: list[tuple[int, dict | None]] = []
         statements: list[tuple[str, Any]] = []
         for item in items:
             kind = item[0]
             if kind == "begin":
                 trial_id = item[1][0]
-                self._buffers[trial_id], self._counts[trial_id] = [], 0
+                self.buffers[trial_id], self.counts[trial_id] = [], 0
                 statements.append(("INSERT INTO trials VALUES (?,?,?,?,?,?,?,?,?,?,?)", item[1]))
             elif kind == "rows":
                 _, trial_id, rows = item
-                k0 = self._counts.get(trial_id, 0)
-                self._counts[trial_id] = k0 + len(rows)
-                self._buffers.setdefault(trial_id, []).append(np.asarray(rows, dtype=float))
+                k0 = self.counts.get(trial_id, 0)
+                self.counts[trial_id] = k0 + len(rows)
+                self.buffers.setdefault(trial_id, []).append(np.asarray(rows, dtype=float))
                 params = [
                     (trial_id, k0 + i, *row) for i, row in enumerate(np.asarray(rows).tolist())
                 ]
                 statements.append((_INSERT_SAMPLE, params))
             elif kind == "end":
-                _, trial_id, status, ended_at, path, on_metrics = item
-                blocks = self._buffers.pop(trial_id, [])
-                self._counts.pop(trial_id, None)
+                _, trial_id, status, ended_at, path, token = item
+                blocks = self.buffers.pop(trial_id, [])
+                self.counts.pop(trial_id, None)
                 rows = np.concatenate(blocks) if blocks else np.empty((0, len(SAMPLE_COLUMNS)))
                 metrics = metrics_of(rows, path)
                 statements.append((
@@ -294,33 +401,36 @@ class Recorder:
                     (status, ended_at, None if metrics is None else json.dumps(metrics),
                      trial_id),
                 ))  # fmt: skip
-                if on_metrics is not None:
-                    callbacks.append((on_metrics, metrics))
-        if self._db is not None:
+                if token is not None:
+                    answers.append((token, metrics))
+            elif kind == "flush":
+                answers.append((item[1], None))
+        if self.db is not None:
             try:
-                self._db.execute("BEGIN")
+                self.db.execute("BEGIN")
                 for sql, params in statements:
                     if sql is _INSERT_SAMPLE:
-                        self._db.executemany(sql, params)
+                        self.db.executemany(sql, params)
                     else:
-                        self._db.execute(sql, params)
-                self._db.execute("COMMIT")
+                        self.db.execute(sql, params)
+                self.db.execute("COMMIT")
             except sqlite3.Error as error:
-                self._fail(f"cannot write {self.db_path}", error)
-        for on_metrics, metrics in callbacks:
-            on_metrics(metrics)
-        for item in items:
-            if item[0] == "flush":
-                item[1].set()
+                self.fail(f"cannot write {self.db_path}", error)
+        for token, payload in answers:
+            self.replies.send(("answer", token, payload))
 
-    def _reader(self) -> sqlite3.Connection:
-        """A fresh read connection (WAL lets it read while the recorder writes)."""
-        if not self.ok or self.db_path is None:
-            raise RecordingUnavailable(self.message)
-        try:
-            return sqlite3.connect(f"file:{self.db_path}?mode=ro", uri=True)
-        except sqlite3.Error as error:
-            raise RecordingUnavailable(f"cannot read {self.db_path}: {error}") from error
+    def fail(self, what: str, error: Exception) -> None:
+        """Stop writing (rows are still kept for the metrics) and tell the server why."""
+        self.replies.send(("status", False, _failure(what, error)))
+        self.close()
+
+    def close(self) -> None:
+        if self.db is not None:
+            try:
+                self.db.close()
+            except sqlite3.Error:
+                pass
+            self.db = None
 
 
 def _csv_blocks(db: sqlite3.Connection, trial_id: int, block: int) -> Iterator[str]:
@@ -342,3 +452,13 @@ def _trial_dict(row: tuple) -> dict[str, Any]:
         text = out.pop(f"{name}_json")
         out[name] = None if text is None else json.loads(text)
     return out
+
+
+if __name__ == "__main__":
+    # The writer process: python -m app.recording ITEMS_FD REPLIES_FD DB_PATH|"" MAX_BYTES|""
+    _items = Connection(int(sys.argv[1]), writable=False)
+    _replies = Connection(int(sys.argv[2]), readable=False)
+    _writer = _Writer(FilePath(sys.argv[3]) if sys.argv[3] else None,
+                      int(sys.argv[4]) if sys.argv[4] else None, _replies)  # fmt: skip
+    _replies.send(("ready",))
+    _writer_main(_items, _replies, _writer)

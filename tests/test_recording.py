@@ -88,6 +88,12 @@ def test_trial_rows_metrics_and_csv(tmp_path):
     assert trial["params"] == {"v_max": 0.2} and trial["path"] == CIRCLE.as_dict()
     stored = recorder.samples(trial_id)
     assert np.array_equal(stored, np.array(rows))
+    with sqlite3.connect(tmp_path / "db.sqlite3") as db:
+        keys = db.execute(
+            "SELECT typeof(trial_id), typeof(k), trial_id, MIN(k), MAX(k), COUNT(DISTINCT k) "
+            "FROM samples GROUP BY typeof(trial_id), typeof(k)"
+        ).fetchall()
+    assert keys == [("integer", "integer", trial_id, 0, 5999, 6000)]
     assert trial["metrics"] == received[0] == metrics_of(stored, CIRCLE)
     assert trial["metrics"]["complete"] and trial["metrics"]["loops_completed"] == 4
     csv = "".join(recorder.samples_csv(trial_id)).splitlines()
@@ -145,12 +151,12 @@ def test_without_a_writable_folder_the_session_runs_and_says_so(tmp_path):
 
 
 def test_a_full_disk_stops_recording_and_nothing_else(tmp_path):
-    recorder = Recorder(tmp_path / "db.sqlite3")
+    recorder = Recorder(tmp_path / "db.sqlite3", max_bytes=64 * 1024)  # a small disk
     trial_id = begin(recorder)
-    assert recorder.flush()
-    (pages,) = recorder._db.execute("PRAGMA page_count").fetchone()
-    recorder._db.execute(f"PRAGMA max_page_count = {pages}")  # the disk is now full
-    recorder.append(trial_id, circle_rows(2000))
+    rows = circle_rows(2100)
+    recorder.append(trial_id, rows[:100])
+    assert recorder.flush() and recorder.ok
+    recorder.append(trial_id, rows[100:])  # does not fit
     received = []
     recorder.end_trial(trial_id, "completed", CIRCLE, received.append)
     assert recorder.flush()
@@ -159,6 +165,9 @@ def test_a_full_disk_stops_recording_and_nothing_else(tmp_path):
     recorder.append(trial_id, circle_rows(10))  # later rows are dropped quietly
     assert recorder.flush()
     recorder.close()
+    again = Recorder(tmp_path / "db.sqlite3")  # what was written before is all there
+    assert again.trial(trial_id)["samples"] == 100
+    again.close()
 
 
 @pytest.mark.slow
