@@ -92,7 +92,7 @@ def finite_or_none(value: Any) -> Any:
 
 def metrics_of(rows: np.ndarray, path: Path) -> dict[str, Any] | None:
     """trial_metrics of recorded rows on `path`, JSON-ready (non-finite as None); None for no
-    rows, or rows the metrics refuse (the recorder thread must not die of one trial)."""
+    rows, or rows the metrics refuse (the writer process must not die of one trial)."""
     if len(rows) == 0:
         return None
     try:
@@ -138,6 +138,8 @@ class Recorder:
             name="recorder", daemon=True,
         )  # fmt: skip
         self._ready = threading.Event()
+        self._writing = True
+        """False once the writer process has ended (closed, or died): items are dropped."""
         self._feeder.start()
         self._listener.start()
         if not self._ready.wait(WRITER_START_TIMEOUT):
@@ -165,12 +167,12 @@ class Recorder:
             trial_id, session_id, volunteer_id, hand, mode, time.time(), None, "running",
             json.dumps(params), json.dumps(path), None,
         )  # fmt: skip
-        self._items.put(("begin", values))
+        self._put(("begin", values))
         return trial_id
 
     def append(self, trial_id: int, rows: np.ndarray) -> None:
         """Queue rows of trial `trial_id`, in SAMPLE_COLUMNS order, in recording order."""
-        self._items.put(("rows", trial_id, rows))
+        self._put(("rows", trial_id, rows))
 
     def end_trial(
         self,
@@ -181,18 +183,16 @@ class Recorder:
     ) -> None:
         """Queue the end of a trial: its metrics are computed from its rows (in the writer
         process) and stored with `status`; `on_metrics` then receives them (recorder thread)."""
-        self._items.put(("end", trial_id, status, time.time(), path, self._answer(on_metrics)))
+        self._put(("end", trial_id, status, time.time(), path, self._answer(on_metrics)))
 
     def flush(self, timeout: float = 5.0) -> bool:
         """Wait until everything queued so far is written; False on timeout."""
         done = threading.Event()
-        self._items.put(("flush", self._answer(lambda _: done.set())))
-        return done.wait(timeout)
+        return self._put(("flush", self._answer(lambda _: done.set()))) and done.wait(timeout)
 
     def close(self) -> None:
         """Write everything queued, then close the database; idempotent."""
-        if self._feeder.is_alive():
-            self._items.put(("close",))
+        self._put(("close",))
         try:
             self._writer.wait(timeout=10.0)
         except subprocess.TimeoutExpired:
@@ -228,6 +228,13 @@ class Recorder:
         """A trial's samples as CSV text (header SAMPLE_COLUMNS; floats exact, repr), read in
         blocks of `block` rows; the database is opened now, so errors raise here."""
         return _csv_blocks(self._reader(), trial_id, block)
+
+    def _put(self, item: tuple) -> bool:
+        """Queue `item` for the writer; False (and dropped) once the writer is gone."""
+        if not self._writing:
+            return False
+        self._items.put(item)
+        return True
 
     def _answer(self, callback: Callable[[Any], None] | None) -> int | None:
         """A token the writer's reply will carry, to call `callback` with its payload."""
@@ -276,6 +283,7 @@ class Recorder:
                 try:
                     items.send(item)
                 except OSError:  # the writer is gone; the listener says so
+                    self._writing = False
                     return
                 if item[0] == "close":
                     return
@@ -287,6 +295,7 @@ class Recorder:
                 try:
                     reply = replies.recv()
                 except (EOFError, OSError):
+                    self._writing = False
                     code = self._writer.wait()
                     if code != 0:
                         self.ok = False

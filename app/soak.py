@@ -350,7 +350,17 @@ async def _soak(
 
 
 def _cpu_ticks(pid: int) -> float:
-    """User + system CPU time (s) used so far by process `pid`."""
+    """User + system CPU time (s) used so far by process `pid` and its live children (the
+    server's recording writer)."""
+    children = (
+        int(child)
+        for task in Path(f"/proc/{pid}/task").iterdir()
+        for child in (task / "children").read_text().split()
+    )
+    return sum(_own_cpu_seconds(p) for p in (pid, *children))
+
+
+def _own_cpu_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 

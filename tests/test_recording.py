@@ -200,3 +200,22 @@ def test_sigkill_loses_at_most_half_a_second(tmp_path):
     finally:
         process.send_signal(signal.SIGTERM)
         assert "recordings written" in process.communicate(timeout=20)[0]
+
+
+def test_a_dead_writer_stops_recording_and_nothing_else(tmp_path):
+    recorder = Recorder(tmp_path / "db.sqlite3")
+    trial_id = begin(recorder)
+    recorder.append(trial_id, circle_rows(100))
+    assert recorder.flush() and recorder.ok
+    recorder._writer.send_signal(signal.SIGKILL)
+    deadline = time.monotonic() + 5.0
+    while recorder.ok and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not recorder.ok and "writer process ended" in recorder.message
+    recorder.append(trial_id, circle_rows(10))  # dropped, no error
+    assert not recorder.flush(timeout=0.1)
+    recorder.close()
+    again = Recorder(tmp_path / "db.sqlite3")
+    assert again.trial(trial_id)["status"] == "interrupted"
+    assert again.trial(trial_id)["samples"] == 100
+    again.close()
