@@ -107,6 +107,8 @@ class Recorder:
     `max_bytes` caps the database's size: past it, writes fail as on a full disk (a quota)."""
 
     def __init__(self, db_path: str | FilePath | None, max_bytes: int | None = None) -> None:
+        if max_bytes is not None and not (isinstance(max_bytes, int) and max_bytes > 0):
+            raise ValueError(f"max_bytes = {max_bytes!r} must be a positive integer (bytes)")
         self.db_path = None if db_path is None else FilePath(db_path)
         self.ok = False
         self.message = "recording is off (no database)"
@@ -296,6 +298,7 @@ class Recorder:
                     reply = replies.recv()
                 except (EOFError, OSError):
                     self._writing = False
+                    self._ready.set()
                     code = self._writer.wait()
                     if code != 0:
                         self.ok = False
@@ -376,7 +379,7 @@ class _Writer:
             self.db.execute("PRAGMA synchronous=NORMAL")
             if max_bytes is not None:
                 (page,) = self.db.execute("PRAGMA page_size").fetchone()
-                self.db.execute(f"PRAGMA max_page_count = {max(1, int(max_bytes) // page)}")
+                self.db.execute(f"PRAGMA max_page_count = {max(1, max_bytes // page)}")
         except sqlite3.Error as error:
             self.fail(f"cannot open {db_path}", error)
 

@@ -202,6 +202,12 @@ def test_sigkill_loses_at_most_half_a_second(tmp_path):
         assert "recordings written" in process.communicate(timeout=20)[0]
 
 
+@pytest.mark.parametrize("max_bytes", [0, -5, 1.5, "64k"])
+def test_a_bad_size_cap_is_refused_by_name(tmp_path, max_bytes):
+    with pytest.raises(ValueError, match="max_bytes"):
+        Recorder(tmp_path / "db.sqlite3", max_bytes=max_bytes)
+
+
 def test_a_dead_writer_stops_recording_and_nothing_else(tmp_path):
     recorder = Recorder(tmp_path / "db.sqlite3")
     trial_id = begin(recorder)
