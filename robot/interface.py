@@ -115,13 +115,12 @@ class RateLimiter:
         self.velocity[:] = 0.0
         self.acceleration[:] = 0.0
 
-    def limit(self, desired: np.ndarray) -> np.ndarray:
-        """Limit `desired` (3,) against the last velocity and acceleration; return the
-        limited velocity (the internal `velocity` buffer)."""
+    def limit(self, d0: float, d1: float, d2: float) -> np.ndarray:
+        """Limit the desired velocity (d0, d1, d2) against the last velocity and
+        acceleration; return the limited velocity (the internal `velocity` buffer)."""
         # Plain floats: for 3-vectors they are several times faster than numpy calls.
         v0, v1, v2 = self.velocity.tolist()
         a0, a1, a2 = self.acceleration.tolist()
-        d0, d1, d2 = desired.tolist()
         # jerk = ((desired - v) / DT - a) / DT, clipped to the jerk ball
         j0 = ((d0 - v0) / DT - a0) / DT
         j1 = ((d1 - v1) / DT - a1) / DT
@@ -184,7 +183,7 @@ class CartesianVelocityInterface:
         """EE orientation held (world from EE)."""
         self.invalid_input = False
         """True when the last command was non-finite (replaced by zero)."""
-        self._filtered = np.zeros(3)
+        self._filtered = (0.0, 0.0, 0.0)
         self._twist = np.zeros(6)
         self._posture = np.zeros(7)
         self._damped = np.zeros((6, 6))
@@ -199,7 +198,7 @@ class CartesianVelocityInterface:
         # The target keeps `limit_margin` from the limits, or stays no nearer than it starts.
         np.minimum(self._lower, self.q_target, out=self._low)
         np.maximum(self._upper, self.q_target, out=self._high)
-        self._filtered[:] = 0.0
+        self._filtered = (0.0, 0.0, 0.0)
         self.translation.reset()
         self.rotation.reset()
         self.invalid_input = False
@@ -209,7 +208,7 @@ class CartesianVelocityInterface:
     def hold(self) -> None:
         """Stop at once: zero velocity, the joint target stays where it is."""
         self.qd_target[:] = 0.0
-        self._filtered[:] = 0.0
+        self._filtered = (0.0, 0.0, 0.0)
         self.translation.reset()
         self.rotation.reset()
 
@@ -225,22 +224,23 @@ class CartesianVelocityInterface:
         A non-finite `v` counts as zero and sets `invalid_input`.
         """
         p = self.params
-        self.invalid_input = not (
-            math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
-        )
-        filtered = self._filtered
+        v0, v1, v2 = np.asarray(v, dtype=float).tolist()
+        self.invalid_input = not (math.isfinite(v0) and math.isfinite(v1) and math.isfinite(v2))
+        if self.invalid_input:
+            v0 = v1 = v2 = 0.0
+        # the low-pass in plain floats, as the rate limits
+        f0, f1, f2 = self._filtered
         gain = self._filter_gain
-        filtered *= 1.0 - gain
-        if not self.invalid_input:
-            filtered += gain * np.asarray(v, dtype=float)
+        f0, f1, f2 = f0 + gain * (v0 - f0), f1 + gain * (v1 - f1), f2 + gain * (v2 - f2)
+        self._filtered = (f0, f1, f2)
         twist = self._twist
-        twist[:3] = self.translation.limit(filtered)
+        twist[:3] = self.translation.limit(f0, f1, f2)
 
         kin = self.kinematics
         kin.update(self.q_target)
-        error = pin.log3(self.rotation_reference @ kin.rotation.T)
-        error *= p.orientation_gain
-        twist[3:] = self.rotation.limit(error)
+        e0, e1, e2 = pin.log3(self.rotation_reference @ kin.rotation.T).tolist()
+        k = p.orientation_gain
+        twist[3:] = self.rotation.limit(k * e0, k * e1, k * e2)
 
         jac = kin.jacobian
         jjt = np.dot(jac, jac.T, out=self._damped)
