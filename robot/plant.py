@@ -70,6 +70,10 @@ class Plant:
         self._lead = self.kv / self.kp
         self._site = m.site(EE_SITE).id
         self._body = int(m.site_bodyid[self._site])
+        # rows of MjData's arrays, which live as long as it: no indexing in the step
+        self._site_xpos = self.data.site_xpos[self._site]
+        self._body_com = self.data.xipos[self._body]
+        self._body_xfrc = self.data.xfrc_applied[self._body]
         self.person_force = np.zeros(3)
         """Force the person applies at the `ee` site (N, world axes), held until changed."""
         self.sensor = ForceSensor(sensor)
@@ -100,8 +104,10 @@ class Plant:
         # force at the site: torque about the body's COM is lever x f (floats: np.cross on
         # 3-vectors costs more than the whole mj_step)
         fx, fy, fz = self.person_force.tolist()
-        lx, ly, lz = (d.site_xpos[self._site] - d.xipos[self._body]).tolist()
-        d.xfrc_applied[self._body] = (
+        sx, sy, sz = self._site_xpos.tolist()
+        cx, cy, cz = self._body_com.tolist()
+        lx, ly, lz = sx - cx, sy - cy, sz - cz
+        self._body_xfrc[:] = (
             fx,
             fy,
             fz,
