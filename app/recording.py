@@ -51,6 +51,8 @@ from controller.metrics import trial_metrics
 
 COMMIT_PERIOD = 0.2
 """Longest wall time (s) between two commits while rows are waiting."""
+WRITER_NICE = 10
+"""The writer process's nice increment: it yields the cores to the live loops."""
 WRITER_START_TIMEOUT = 30.0
 """Wall time (s) a new recorder waits for its writer process to be up."""
 
@@ -468,6 +470,7 @@ def _trial_dict(row: tuple) -> dict[str, Any]:
 
 if __name__ == "__main__":
     # The writer process: python -m app.recording ITEMS_FD REPLIES_FD DB_PATH|"" MAX_BYTES|""
+    os.nice(WRITER_NICE)
     _items = Connection(int(sys.argv[1]), writable=False)
     _replies = Connection(int(sys.argv[2]), readable=False)
     _writer = _Writer(FilePath(sys.argv[3]) if sys.argv[3] else None,

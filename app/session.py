@@ -38,6 +38,7 @@ from __future__ import annotations
 import functools
 import gc
 import math
+import os
 import secrets
 import sys
 import threading
@@ -92,6 +93,9 @@ SWITCH_INTERVAL = 5e-4
 """CPython's GIL switch interval (s) once a session runs, instead of its default 5 ms: a thread
 busy in Python (the recorder, a request, the viewer) is made to pass the GIL on after this
 long, so the loop that wakes up on time waits at most about this much for it."""
+LOOP_NICE = -10
+"""Nice value of the loop thread where permitted (root here): ahead of the server's other
+threads, the recording writer and the browsers for a core (docs/soak.md)."""
 HANDLE_REACH = 0.3
 """Largest distance (m) of the hand handle from the circle's centre."""
 
@@ -556,6 +560,16 @@ def _tune_interpreter() -> None:
     gc.freeze()
 
 
+def _raise_priority() -> None:
+    """The calling thread's nice value to LOOP_NICE (Linux: per thread), so that the operating
+    system runs a loop that wakes up before the server's other threads and processes; left as
+    it is where that is not permitted (an unprivileged user)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), LOOP_NICE)
+    except (AttributeError, OSError):
+        pass
+
+
 class LoopScheduler:
     """The 1 kHz loop: one thread that, every period DT, steps each of its sessions once,
     against the wall clock, catching up in bursts of at most MAX_BURST periods when late and
@@ -584,6 +598,7 @@ class LoopScheduler:
             self._sessions = tuple(s for s in self._sessions if s is not session)
 
     def _run(self) -> None:
+        _raise_priority()
         clock = time.perf_counter
         while True:
             self._wake.wait()  # idle without sessions

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 import pytest
 
-from app.recording import Recorder
+from app.recording import WRITER_NICE, Recorder
 from app.session import (
+    LOOP_NICE,
     MAX_LAG,
     PUBLISH_PERIOD,
     SNAPSHOT_KEYS,
@@ -166,3 +168,13 @@ def test_close_ends_a_running_trial_and_frees_the_slot(manager, recorder):
     trial = recorder.trial(trial_id)
     assert trial["status"] == "stopped" and trial["hand"] == "non-dominant"
     assert trial["samples"] >= 200 and trial["metrics"]["complete"] is False
+
+
+def test_the_loop_runs_ahead_of_the_recording_writer_for_the_cores(manager, recorder):
+    manager.create("headless")
+    loop = manager._scheduler._thread
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    time.sleep(0.1)  # the loop thread sets its own priority as it starts
+    expected = LOOP_NICE if os.geteuid() == 0 else mine
+    assert os.getpriority(os.PRIO_PROCESS, loop.native_id) == expected
+    assert os.getpriority(os.PRIO_PROCESS, recorder._writer.pid) == min(mine + WRITER_NICE, 19)
