@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from controller import Command, LawParams, Path, make_law
 from controller.metrics import Trace
 from controller.paths import Circle
-from robot.robot import Robot
+
+if TYPE_CHECKING:  # a type only: the sample layout below is read without loading the robot
+    from robot.robot import Robot
 
 SAMPLE_VECTORS = ("x", "handle", "f", "f_person", "v_h", "v_r", "v_s", "x_d", "f_field")
 SAMPLE_SCALARS = ("s_near", "eta_h", "eta_r", "eta_s", "eta_exec")
