@@ -243,7 +243,8 @@ class CartesianVelocityInterface:
         twist[3:] = self.rotation.limit(k * e0, k * e1, k * e2)
 
         jac = kin.jacobian
-        jjt = np.dot(jac, jac.T, out=self._damped)
+        # matmul, not dot: numpy's dot calls BLAS, which releases the GIL (robot/plant.py)
+        jjt = np.matmul(jac, jac.T, out=self._damped)
         # Cholesky J J^T = U^T U: the manipulability sqrt(det(J J^T)) is the product of U's
         # diagonal, and the same factor solves the system (LAPACK directly: numpy's det and
         # solve cost 4x more on a 6x6).
@@ -257,7 +258,7 @@ class CartesianVelocityInterface:
         posture = np.subtract(self._home, self.q_target, out=self._posture)
         posture *= p.posture_gain
         qd = self.qd_target
-        qd[:] = jac.T.dot(dpotrs(factor, twist - jac.dot(posture))[0])
+        qd[:] = jac.T @ dpotrs(factor, twist - jac @ posture)[0]
         qd += posture
 
         # Uniform scaling keeps the Cartesian direction; clipping the next target into the

@@ -13,9 +13,18 @@ Person's force: it acts at the `ee` site point, on the site's body, through `xfr
 which acts at the body's centre of mass, so the torque (p_site - p_com) x f is added. The step
 is split (`mj_step1`, then the force, then `mj_step2`) so that both positions come from the
 configuration being integrated, not the previous one.
+
+The GIL: MuJoCo's Python bindings release it in every call, and the live server's other threads
+(REST, feedback streams, Viser) then take it, for up to a switch interval each time: with one
+busy thread beside it, a 5 us `mj_step1` took 4 ms. So, where a MuJoCo error cannot happen in a
+step, the two step calls go straight to the MuJoCo library through ctypes.PyDLL, which keeps the
+GIL for their few microseconds (`_step_calls`).
 """
 
+import ctypes
 import pathlib
+from collections.abc import Callable
+from functools import partial
 
 import mujoco
 import numpy as np
@@ -31,6 +40,36 @@ def _index(addresses: list[int]) -> slice | np.ndarray:
     if all(b == a + 1 for a, b in zip(addresses, addresses[1:], strict=False)):
         return slice(int(addresses[0]), int(addresses[-1]) + 1)
     return np.array(addresses)
+
+
+def _step_calls(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[Callable[[], None], ...]:
+    """`mj_step1` and `mj_step2` of (model, data), as calls that keep the GIL where a MuJoCo
+    error cannot happen in a step, else through the bindings.
+
+    Called directly, a MuJoCo error (mju_error) would end the process, where the bindings raise
+    it. A step's errors are arena overflows, and without contacts the constraints are the joint
+    limits at most: on the bundled FR3 with every limit active, 7.3 KB of a 13.6 MB arena. So
+    the direct calls are used only when no two geoms can collide (contype/conaffinity, no
+    explicit pairs, or contacts disabled) and the MuJoCo library file is found beside the
+    bindings.
+    """
+    fallback = (partial(mujoco.mj_step1, model, data), partial(mujoco.mj_step2, model, data))
+    collide = model.geom_contype[:, None] & model.geom_conaffinity[None, :]
+    collide |= collide.T
+    np.fill_diagonal(collide, 0)
+    contacts_off = model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+    if not contacts_off and (model.npair > 0 or collide.any()):
+        return fallback
+    library = next(pathlib.Path(mujoco.__file__).parent.glob("libmujoco.so*"), None)
+    if library is None:
+        return fallback
+    dll = ctypes.PyDLL(str(library))
+    pointers = ctypes.c_void_p(model._address), ctypes.c_void_p(data._address)
+    calls = []
+    for function in (dll.mj_step1, dll.mj_step2):
+        function.argtypes, function.restype = (ctypes.c_void_p, ctypes.c_void_p), None
+        calls.append(partial(function, *pointers))
+    return tuple(calls)
 
 
 class Plant:
@@ -77,6 +116,7 @@ class Plant:
         self.person_force = np.zeros(3)
         """Force the person applies at the `ee` site (N, world axes), held until changed."""
         self.sensor = ForceSensor(sensor)
+        self._step1, self._step2 = _step_calls(m, self.data)
         self.reset(np.zeros(7))
 
     def reset(self, q: np.ndarray) -> None:
@@ -98,9 +138,8 @@ class Plant:
 
     def step(self, q_target: np.ndarray, qd_target: np.ndarray) -> None:
         """Advance DT with servo targets `q_target` (rad) and `qd_target` (rad/s), (7,) each."""
-        m, d = self.model, self.data
-        d.ctrl[self._act] = q_target + self._lead * qd_target
-        mujoco.mj_step1(m, d)
+        self.data.ctrl[self._act] = q_target + self._lead * qd_target
+        self._step1()
         # force at the site: torque about the body's COM is lever x f (floats: np.cross on
         # 3-vectors costs more than the whole mj_step)
         fx, fy, fz = self.person_force.tolist()
@@ -115,7 +154,7 @@ class Plant:
             lz * fx - lx * fz,
             lx * fy - ly * fx,
         )
-        mujoco.mj_step2(m, d)
+        self._step2()
 
     @property
     def q(self) -> np.ndarray:

@@ -82,7 +82,7 @@ class Robot:
         qd = self.plant.qd
         kin = self.kinematics
         kin.update(q)
-        xd = kin.linear_jacobian.dot(qd)
+        xd = kin.linear_jacobian @ qd  # matmul keeps the GIL; dot's BLAS call drops it
         f = self.plant.measure_force()
         ok = self.reflex.check(f, xd)
         return RobotState(kin.position.copy(), xd, f, q, qd, ok, self.reflex.message)

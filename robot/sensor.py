@@ -8,6 +8,9 @@ import numpy as np
 
 from robot.interface import DT, ParameterError, check_range
 
+NOISE_BLOCK = 1000
+"""Samples of noise drawn at once (one second at 1 kHz)."""
+
 
 @dataclass(frozen=True)
 class SensorParams:
@@ -46,13 +49,14 @@ class ForceSensor:
         )
         self._bias = np.array(params.bias, dtype=float)
         self._state = np.zeros(3)
-        self._noise = np.zeros(3)
         self.reset()
 
     def reset(self) -> None:
         """Filter at rest (zero force), noise generator re-seeded."""
         self._state[:] = 0.0
         self._rng = np.random.default_rng(self.params.seed)
+        self._noise = np.empty((0, 3))
+        self._next = 0
 
     def measure(self, force: np.ndarray) -> np.ndarray:
         """Advance one sample with the true external force (N, (3,)); return a new reading."""
@@ -63,6 +67,11 @@ class ForceSensor:
             state += self._alpha * (force - state)
         reading = state + self._bias
         if self.params.noise_std > 0.0:
-            self._rng.standard_normal(out=self._noise)
-            reading += self.params.noise_std * self._noise
+            if self._next == len(self._noise):
+                # drawn in blocks: each draw releases the GIL (robot/plant.py); the same stream
+                # as one draw of 3 per sample
+                self._noise = self._rng.standard_normal((NOISE_BLOCK, 3))
+                self._next = 0
+            reading += self.params.noise_std * self._noise[self._next]
+            self._next += 1
         return reading

@@ -2,6 +2,7 @@
 force sensor model."""
 
 import dataclasses
+import functools
 import math
 
 import mujoco
@@ -10,8 +11,8 @@ import pytest
 
 from robot.interface import DT, ParameterError
 from robot.model import BUNDLED_PATH, HOME_Q
-from robot.plant import Plant
-from robot.sensor import ForceSensor, SensorParams
+from robot.plant import Plant, _step_calls
+from robot.sensor import NOISE_BLOCK, ForceSensor, SensorParams
 
 
 def test_ideal_sensor_reports_the_applied_force_exactly():
@@ -37,6 +38,15 @@ def test_bias_and_noise_statistics_and_reproducibility():
     np.testing.assert_allclose(readings.std(axis=0), 0.5, rtol=0.03)
     sensor.reset()
     np.testing.assert_array_equal(sensor.measure(np.zeros(3)), readings[0])
+
+
+def test_noise_is_one_draw_of_three_per_sample_across_blocks():
+    sensor = ForceSensor(SensorParams(noise_std=2.0, seed=3))
+    n = 2 * NOISE_BLOCK + 5
+    readings = np.array([sensor.measure(np.ones(3)) for _ in range(n)])
+    rng = np.random.default_rng(3)
+    expected = np.array([1.0 + 2.0 * rng.standard_normal(3) for _ in range(n)])
+    np.testing.assert_array_equal(readings, expected)
 
 
 @pytest.mark.parametrize(
@@ -114,3 +124,29 @@ def test_a_steady_push_deflects_the_ee_along_the_force(plant):
     shift = d.site_xpos[site] - start
     assert shift[1] > 0 and abs(shift[1]) > 3 * max(abs(shift[0]), abs(shift[2]))
     np.testing.assert_allclose(plant.measure_force(), [0.0, 40.0, 0.0])
+
+
+def test_a_model_that_can_make_contacts_steps_through_the_bindings():
+    xml = """<mujoco><worldbody><geom type="plane" size="1 1 .1"/>
+      <body pos="0 0 .2"><freejoint/><geom size=".1"/></body></worldbody></mujoco>"""
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    step1, step2 = _step_calls(model, data)
+    assert (step1.func, step2.func) == (mujoco.mj_step1, mujoco.mj_step2)
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    assert _step_calls(model, data)[0].func is not mujoco.mj_step1
+
+
+def test_direct_step_calls_integrate_exactly_as_the_bindings(plant):
+    other = Plant(BUNDLED_PATH)
+    other.reset(HOME_Q)
+    other._step1, other._step2 = (
+        functools.partial(f, other.model, other.data) for f in (mujoco.mj_step1, mujoco.mj_step2)
+    )
+    q = HOME_Q + 0.05
+    for p in (plant, other):
+        p.set_person_force(np.array([3.0, -2.0, 1.0]))
+        for _ in range(200):
+            p.step(q, np.full(7, 0.1))
+    np.testing.assert_array_equal(plant.data.qpos, other.data.qpos)
+    np.testing.assert_array_equal(plant.data.qvel, other.data.qvel)

@@ -1,5 +1,9 @@
 """The station: one loop step on the real FR3, its recorded row and loop counting."""
 
+import sys
+import threading
+import time
+
 import numpy as np
 import pytest
 
@@ -13,6 +17,7 @@ from app.station import (
     vector_columns,
 )
 from robot.robot import Robot
+from robot.sensor import SensorParams
 
 
 @pytest.fixture(scope="module")
@@ -61,3 +66,38 @@ def test_the_loop_counter_unwraps_s_across_zero_both_ways():
     for s in np.arange(0.29, -0.2, -0.01) % 1.0:
         counter.update(s)
     assert counter.loops == pytest.approx(2.39 - 0.48, abs=1e-9)
+
+
+def test_a_loop_step_never_lets_another_thread_take_the_gil():
+    """The live server's loop shares the GIL with REST, the feedback streams and Viser; a step
+    that released it (MuJoCo's bindings do, in every call) handed it to them for up to a
+    switch interval. Here a thread waits for the GIL all along: with a 1 s switch
+    interval it can only run when a step releases it."""
+    station = Station(Robot(sensor=SensorParams(noise_std=0.5, seed=1)), "shared")
+    f = np.array([2.0, -6.0, 1.0])
+    station.step(f)  # the sensor's first block of noise is drawn here
+    ran = [0]
+    stop = threading.Event()
+
+    def greedy() -> None:
+        while not stop.is_set():
+            time.sleep(1e-4)  # then waits for the GIL, and counts when it gets it
+            ran[0] += 1
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1.0)
+    try:
+        thread = threading.Thread(target=greedy, daemon=True)
+        thread.start()
+        end = time.perf_counter() + 0.05
+        while time.perf_counter() < end:  # pure Python: keeps the GIL
+            pass
+        before = ran[0]
+        for _ in range(300):
+            station.step(f)
+        after = ran[0]
+    finally:
+        stop.set()
+        sys.setswitchinterval(interval)
+    thread.join()
+    assert after == before, "a loop step released the GIL"
