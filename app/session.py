@@ -93,9 +93,12 @@ SWITCH_INTERVAL = 5e-4
 """CPython's GIL switch interval (s) once a session runs, instead of its default 5 ms: a thread
 busy in Python (the recorder, a request, the viewer) is made to pass the GIL on after this
 long, so the loop that wakes up on time waits at most about this much for it."""
+LOOP_PRIORITY = 10
+"""Real-time priority (SCHED_FIFO, 1-99) of the loop thread where permitted (root here), as
+libfranka runs its control loop: the operating system runs it as soon as it wakes, ahead of the
+server's other threads, the recording writer and the browsers (docs/soak.md)."""
 LOOP_NICE = -10
-"""Nice value of the loop thread where permitted (root here): ahead of the server's other
-threads, the recording writer and the browsers for a core (docs/soak.md)."""
+"""Nice value of the loop thread where the real-time policy is not permitted but this is."""
 HANDLE_REACH = 0.3
 """Largest distance (m) of the hand handle from the circle's centre."""
 
@@ -561,9 +564,19 @@ def _tune_interpreter() -> None:
 
 
 def _raise_priority() -> None:
-    """The calling thread's nice value to LOOP_NICE (Linux: per thread), so that the operating
-    system runs a loop that wakes up before the server's other threads and processes; left as
-    it is where that is not permitted (an unprivileged user)."""
+    """The calling thread (Linux: per thread) to SCHED_FIFO at LOOP_PRIORITY, not inherited by
+    processes or threads it would start; where that is not permitted, to nice LOOP_NICE; where
+    neither is (an unprivileged user), left as it is.
+
+    A real-time thread that never slept would keep a core; this one sleeps between periods,
+    and the kernel caps real-time threads at 95 % of each core (sched_rt_runtime_us) anyway."""
+    try:
+        os.sched_setscheduler(
+            0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(LOOP_PRIORITY)
+        )
+        return
+    except (AttributeError, OSError):
+        pass
     try:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), LOOP_NICE)
     except (AttributeError, OSError):
@@ -578,7 +591,8 @@ class LoopScheduler:
     One thread for all of a manager's sessions, not one per session: on 2 cores, four loop
     threads contend for the GIL, preempt each other mid-burst and starve one another in turn (the
     10-minute soak measured a p99 step lateness of 65 ms that way). Here a step's lateness is how
-    late it starts, the steps of the sessions before it in the same period included.
+    late it starts, the steps of the sessions before it in the same period included; so the
+    session that goes first turns with every period, and none is always last.
     """
 
     def __init__(self) -> None:
@@ -600,6 +614,7 @@ class LoopScheduler:
     def _run(self) -> None:
         _raise_priority()
         clock = time.perf_counter
+        turn = 0
         while True:
             self._wake.wait()  # idle without sessions
             self._wake.clear()
@@ -619,7 +634,8 @@ class LoopScheduler:
                             session._drop(dropped)
                         deadline += dropped * DT
                         continue
-                    for session in sessions:
+                    turn = (turn + 1) % len(sessions)
+                    for session in sessions[turn:] + sessions[:turn]:
                         session._tick(clock() - deadline)
                     deadline += DT
                     now = clock()

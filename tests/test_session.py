@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 import time
 
 import numpy as np
@@ -10,7 +11,9 @@ import pytest
 
 from app.recording import WRITER_NICE, Recorder
 from app.session import (
+    DT,
     LOOP_NICE,
+    LOOP_PRIORITY,
     MAX_LAG,
     PUBLISH_PERIOD,
     SNAPSHOT_KEYS,
@@ -170,11 +173,52 @@ def test_close_ends_a_running_trial_and_frees_the_slot(manager, recorder):
     assert trial["samples"] >= 200 and trial["metrics"]["complete"] is False
 
 
+def test_the_session_stepped_first_turns_with_every_period(recorder):
+    manager = SessionManager(3, recorder)
+    sessions = [manager.create("headless") for _ in range(3)]
+    calls = []
+    recording = threading.Event()
+
+    def spy(session):
+        tick = session._tick
+
+        def spied(late):
+            if recording.is_set():  # (deadline, session), in the loop thread's order
+                calls.append((time.perf_counter() - late, session.id))
+            tick(late)
+
+        return spied
+
+    for session in sessions:
+        session._tick = spy(session)
+    recording.set()
+    time.sleep(0.2)
+    recording.clear()
+    manager.close_all()
+    periods = []  # the sessions stepped in each period, in order: a new deadline starts one
+    for k, (deadline, session_id) in enumerate(calls):
+        if k == 0 or deadline - calls[k - 1][0] > DT / 2:
+            periods.append([])
+        periods[-1].append(session_id)
+    orders = periods[1:-1]
+    assert len(orders) > 50
+    ids = [s.id for s in sessions]
+    rotations = [ids[k:] + ids[:k] for k in range(3)]
+    assert all(order in rotations for order in orders), orders[:5]
+    firsts = [ids.index(order[0]) for order in orders]
+    assert all((b - a) % 3 == 1 for a, b in zip(firsts, firsts[1:], strict=False)), firsts
+
+
 def test_the_loop_runs_ahead_of_the_recording_writer_for_the_cores(manager, recorder):
     manager.create("headless")
     loop = manager._scheduler._thread
     mine = os.getpriority(os.PRIO_PROCESS, 0)
     time.sleep(0.1)  # the loop thread sets its own priority as it starts
-    expected = LOOP_NICE if os.geteuid() == 0 else mine
-    assert os.getpriority(os.PRIO_PROCESS, loop.native_id) == expected
+    policy = os.sched_getscheduler(loop.native_id)
+    if os.geteuid() == 0:
+        assert policy == os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
+    if policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO:
+        assert os.sched_getparam(loop.native_id).sched_priority == LOOP_PRIORITY
+    else:  # not permitted: nice LOOP_NICE if that is, else unchanged
+        assert os.getpriority(os.PRIO_PROCESS, loop.native_id) in (mine, LOOP_NICE)
     assert os.getpriority(os.PRIO_PROCESS, recorder._writer.pid) == min(mine + WRITER_NICE, 19)
