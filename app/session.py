@@ -586,7 +586,8 @@ def _raise_priority() -> None:
 class LoopScheduler:
     """The 1 kHz loop: one thread that, every period DT, steps each of its sessions once,
     against the wall clock, catching up in bursts of at most MAX_BURST periods when late and
-    dropping the lag past MAX_LAG.
+    dropping the lag past MAX_LAG. The thread runs while there are sessions: it starts with the
+    first and ends after the last.
 
     One thread for all of a manager's sessions, not one per session: on 2 cores, four loop
     threads contend for the GIL, preempt each other mid-burst and starve one another in turn (the
@@ -598,49 +599,62 @@ class LoopScheduler:
     def __init__(self) -> None:
         self._sessions: tuple[Session, ...] = ()
         self._lock = threading.Lock()
-        self._wake = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="sessions-loop", daemon=True)
-        self._thread.start()
+        self._thread: threading.Thread | None = None
 
     def add(self, session: Session) -> None:
+        """Step `session` from the next period on; the loop thread starts with the first."""
         with self._lock:
             self._sessions = (*self._sessions, session)
-        self._wake.set()
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="sessions-loop", daemon=True)
+                self._thread.start()
 
     def remove(self, session: Session) -> None:
+        """Stop stepping `session`; the loop thread ends with the last (the step in progress,
+        if any, completes first)."""
         with self._lock:
             self._sessions = tuple(s for s in self._sessions if s is not session)
+
+    def _idle(self) -> bool:
+        """No session left: the thread is done (under the lock, so an add starts a new one)."""
+        with self._lock:
+            if self._sessions:
+                return False
+            self._thread = None
+            return True
 
     def _run(self) -> None:
         _raise_priority()
         clock = time.perf_counter
         turn = 0
+        deadline = clock()
         while True:
-            self._wake.wait()  # idle without sessions
-            self._wake.clear()
-            deadline = clock()
-            while sessions := self._sessions:
-                now = clock()
-                if now < deadline:
-                    time.sleep(deadline - now)
+            sessions = self._sessions
+            if not sessions:
+                if self._idle():
+                    return
+                continue
+            now = clock()
+            if now < deadline:
+                time.sleep(deadline - now)
+                continue
+            for _ in range(MAX_BURST):
+                if deadline > now:
+                    break
+                late = now - deadline
+                if late > MAX_LAG:
+                    dropped = int(late / DT)
+                    for session in sessions:
+                        session._drop(dropped)
+                    deadline += dropped * DT
                     continue
-                for _ in range(MAX_BURST):
-                    if deadline > now:
-                        break
-                    late = now - deadline
-                    if late > MAX_LAG:
-                        dropped = int(late / DT)
-                        for session in sessions:
-                            session._drop(dropped)
-                        deadline += dropped * DT
-                        continue
-                    turn = (turn + 1) % len(sessions)
-                    for session in sessions[turn:] + sessions[:turn]:
-                        session._tick(clock() - deadline)
-                    deadline += DT
-                    now = clock()
-                for session in sessions:
-                    session._housekeep(now)
+                turn = (turn + 1) % len(sessions)
+                for session in sessions[turn:] + sessions[:turn]:
+                    session._tick(clock() - deadline)
+                deadline += DT
+                now = clock()
+            for session in sessions:
+                session._housekeep(now)
 
 
 class SessionManager:

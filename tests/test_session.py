@@ -209,6 +209,19 @@ def test_the_session_stepped_first_turns_with_every_period(recorder):
     assert all((b - a) % 3 == 1 for a, b in zip(firsts, firsts[1:], strict=False)), firsts
 
 
+def test_the_loop_thread_ends_with_the_last_session_and_starts_with_the_next(manager):
+    session = manager.create("headless")
+    loop = manager._scheduler._thread
+    assert loop.is_alive()
+    session.close()
+    loop.join(timeout=5)
+    assert not loop.is_alive() and manager._scheduler._thread is None
+    again = manager.create("headless")
+    steps = again.snapshot()["steps"]
+    wait_for(lambda: again.snapshot()["steps"] > steps + 50)
+    assert manager._scheduler._thread is not loop
+
+
 def test_the_loop_runs_ahead_of_the_recording_writer_for_the_cores(manager, recorder):
     manager.create("headless")
     loop = manager._scheduler._thread
