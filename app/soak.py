@@ -214,8 +214,14 @@ def _start_server(data: Path, sessions: int, model: str) -> tuple[subprocess.Pop
             return process, client.base, f"http://127.0.0.1:{viser}"
         except SoakError:
             time.sleep(0.2)
-    _stop_server(process)
-    raise SoakError(f"the demo did not start; see {data / 'server.log'}")
+    status = _stop_server(process)
+    raise SoakError(f"the demo did not start (status {status}); {_log_tail(data)}")
+
+
+def _log_tail(data: Path, lines: int = 15) -> str:
+    """The end of the server's log, for an error message (a temporary `data` folder goes)."""
+    text = (data / "server.log").read_text(errors="replace").rstrip().splitlines()[-lines:]
+    return "the end of its log:\n" + "\n".join("    " + line for line in text)
 
 
 def _stop_server(process: subprocess.Popen) -> int:
@@ -326,8 +332,10 @@ async def _soak(
         for run, reader in zip(runs, readers, strict=True):
             if reader.done():
                 drivers.cancel()
-                reader.result()
-                raise SoakError(f"the feedback stream of {run.id} ended during the run")
+                await asyncio.gather(drivers, return_exceptions=True)
+                error = reader.exception()
+                why = f": {error!r}" if error is not None else ""
+                raise SoakError(f"the feedback stream of {run.id} ended during the run{why}")
         await drivers
         for run in runs:
             run.end = await client.acall("GET", f"/api/sessions/{run.id}/state")
@@ -458,6 +466,12 @@ def soak(
     try:
         runs, wall = asyncio.run(_soak(Client(base), viser_url, sessions, seconds, viser_tab))
         server_cpu = (_cpu_ticks(process.pid) - cpu_start) / (time.time() - wall_start)
+    except SoakError as error:
+        if process.poll() is None:
+            raise
+        raise SoakError(
+            f"{error}\nthe server had exited (status {process.returncode}); {_log_tail(data)}"
+        ) from None
     finally:
         status = _stop_server(process)
     busy, total = (end - start for end, start in zip(_machine_ticks(), machine_start, strict=True))
@@ -465,7 +479,7 @@ def soak(
     rows = [session_report(run, checks.get(run.id, SampleCheck()), wall) for run in runs]
     failures = [f"session {s['id']}: {failure}" for s in rows for failure in s["failures"]]
     if status != 0:
-        failures.append(f"the server exited with status {status}; see {data / 'server.log'}")
+        failures.append(f"the server exited with status {status}; {_log_tail(data)}")
     return {
         "sessions": rows,
         "seconds": wall,

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -15,7 +17,7 @@ import pytest
 from app.cli import main
 from app.recording import Recorder
 from app.session import SessionManager
-from app.soak import SampleCheck, check_samples
+from app.soak import SampleCheck, SoakError, _start_server, check_samples
 from app.station import COLUMN, SAMPLE_COLUMNS, study_circle
 from robot.kinematics import Kinematics
 from robot.model import HOME_Q, resolve_model
@@ -101,6 +103,12 @@ def test_bad_arguments_exit_2(capsys):
     assert "out of range" in capsys.readouterr().out
 
 
+def test_a_server_that_cannot_start_is_reported_with_the_end_of_its_log(tmp_path):
+    # The soak's folder may be temporary: the message carries what the server said.
+    with pytest.raises(SoakError, match=r"(?s)did not start \(status 2\).*--max-sessions = 0"):
+        _start_server(tmp_path, 0, "bundled")
+
+
 @pytest.mark.slow
 def test_short_soak_reports_every_session_and_checks_its_samples(tmp_path):
     result = subprocess.run(
@@ -123,3 +131,29 @@ def test_short_soak_reports_every_session_and_checks_its_samples(tmp_path):
         assert all("rtf" in failure or "lateness" in failure for failure in s["failures"]), s[
             "failures"
         ]
+
+
+@pytest.mark.slow
+def test_a_server_killed_during_the_run_ends_the_soak_with_its_status(tmp_path):
+    soak = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "soak", "--sessions", "1", "--minutes", "2",
+         "--data", str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        server = None
+        deadline = time.monotonic() + 60
+        while server is None and time.monotonic() < deadline:
+            time.sleep(0.5)
+            found = subprocess.run(
+                ["pgrep", "-P", str(soak.pid), "-f", "app.cli demo"], capture_output=True, text=True
+            ).stdout.split()
+            server = int(found[0]) if found else None
+        assert server is not None, "the soak started no server"
+        time.sleep(8)  # the sessions exist and are driven
+        os.kill(server, signal.SIGKILL)
+        out, err = soak.communicate(timeout=60)
+    finally:
+        soak.kill()
+    assert soak.returncode == 1 and "Traceback" not in err, err
+    assert "soak failed:" in out and "the server had exited (status -9)" in out, out
