@@ -445,11 +445,14 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _machine_ticks() -> tuple[int, int]:
-    """(busy, total) CPU ticks of the whole machine so far (/proc/stat)."""
-    values = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-    idle = values[3] + values[4]
-    return sum(values) - idle, sum(values)
+def _machine_idle() -> float:
+    """Idle CPU time (s, idle + iowait, summed over the CPUs) of the whole machine so far.
+
+    Busy time is what is left of wall time x CPUs: the kernel samples user and system time at
+    its ticks, which in this VM counted 0.32 of the 0.68 cores busy during a soak (the server
+    alone used 0.6), but it accounts idle time exactly."""
+    values = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+    return (int(values[3]) + int(values[4])) / os.sysconf("SC_CLK_TCK")
 
 
 def soak(
@@ -462,7 +465,7 @@ def soak(
     kinematics = Kinematics(resolve_model(model))
     process, base, viser_url = _start_server(data, sessions, model)
     load_start = os.getloadavg()
-    machine_start, cpu_start, wall_start = _machine_ticks(), _cpu_ticks(process.pid), time.time()
+    idle_start, cpu_start, wall_start = _machine_idle(), _cpu_ticks(process.pid), time.time()
     try:
         runs, wall = asyncio.run(_soak(Client(base), viser_url, sessions, seconds, viser_tab))
         server_cpu = (_cpu_ticks(process.pid) - cpu_start) / (time.time() - wall_start)
@@ -474,7 +477,8 @@ def soak(
         ) from None
     finally:
         status = _stop_server(process)
-    busy, total = (end - start for end, start in zip(_machine_ticks(), machine_start, strict=True))
+    capacity = (time.time() - wall_start) * (os.cpu_count() or 1)
+    busy = min(max(1.0 - (_machine_idle() - idle_start) / capacity, 0.0), 1.0)
     checks = check_samples(data / DB_NAME, kinematics.lower, kinematics.upper)
     rows = [session_report(run, checks.get(run.id, SampleCheck()), wall) for run in runs]
     failures = [f"session {s['id']}: {failure}" for s in rows for failure in s["failures"]]
@@ -486,7 +490,7 @@ def soak(
         "load_start": list(load_start),
         "load_end": list(os.getloadavg()),
         "server_cpu": server_cpu,
-        "machine_busy": busy / total if total else 0.0,
+        "machine_busy": busy,
         "targets": {"rtf": RTF_TARGET, "late_p99_ms": LATE_P99_TARGET_MS},
         "ok": not failures,
         "failures": failures,

@@ -120,6 +120,8 @@ def test_short_soak_reports_every_session_and_checks_its_samples(tmp_path):
     assert result.returncode == (0 if report["ok"] else 1), result.stderr
     assert report["seconds"] >= 24 and len(report["sessions"]) == 2
     assert (tmp_path / "pbsc.sqlite3").exists()
+    # The machine was at least as busy as the server on it.
+    assert 0.0 < report["server_cpu"] <= (os.cpu_count() or 1) * report["machine_busy"] * 1.05
     for s in report["sessions"]:
         # The invariants hold whatever the machine's load; the timing targets may not here.
         assert s["v_s_over"] == 0 and s["q_outside"] == 0 and s["nonfinite"] == 0
