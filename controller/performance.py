@@ -9,36 +9,45 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
-from controller.vec import EPS, Vec, angle, norm
+from controller.vec import EPS, Vec
 
 
-@dataclass(slots=True)
 class Context:
     """What the factors may look at: the previously executed command and the path tangent."""
 
-    v_prev: Vec
-    """The v_s sent at the previous step (after filter and saturation), m/s."""
-    tangent: Vec
-    """Unit tangent of the path at s_near, in the direction of travel."""
-    moving: bool = field(init=False)
-    """|v_prev| >= EPS: something was executed (once per step, not once per factor call)."""
+    __slots__ = ("v_prev", "tangent", "moving")
 
-    def __post_init__(self) -> None:
-        self.moving = norm(self.v_prev) >= EPS
+    def __init__(self, v_prev: Vec, tangent: Vec) -> None:
+        self.v_prev = v_prev
+        """The v_s sent at the previous step (after filter and saturation), m/s."""
+        self.tangent = tangent
+        """Unit tangent of the path at s_near, in the direction of travel."""
+        vx, vy, vz = v_prev
+        self.moving = math.hypot(vx, vy, vz) >= EPS
+        """|v_prev| >= EPS: something was executed (once per step, not once per factor call)."""
+
+
+# The factors write angle(a, b) = atan2(|a x b|, a . b) out rather than call controller.vec.angle:
+# they run eight times per 1 kHz step, and the extra call level was 5 % of the law's time.
 
 
 def smoothness(v: Vec, context: Context, slope: float) -> float:
     """eq. (7): exp(-C_1 angle(v_prev, v)); 1 while nothing has been executed yet."""
     if not context.moving:
         return 1.0
-    return math.exp(-slope * angle(context.v_prev, v))
+    ax, ay, az = context.v_prev
+    bx, by, bz = v
+    cross = math.hypot(ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
+    return math.exp(-slope * math.atan2(cross, ax * bx + ay * by + az * bz))
 
 
 def directness(v: Vec, context: Context, slope: float) -> float:
     """eq. (8): exp(-C_2 angle(t, v)), t the path's unit tangent."""
-    return math.exp(-slope * angle(context.tangent, v))
+    ax, ay, az = context.tangent
+    bx, by, bz = v
+    cross = math.hypot(ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
+    return math.exp(-slope * math.atan2(cross, ax * bx + ay * by + az * bz))
 
 
 Factor = Callable[[Vec, Context, float], float]
@@ -59,7 +68,8 @@ class Performance:
 
     def __call__(self, v: Vec, context: Context) -> tuple[float, tuple[float, ...]]:
         """(eta, each factor's eta) of command v; all zero for a zero command."""
-        if norm(v) < EPS:
+        vx, vy, vz = v
+        if math.hypot(vx, vy, vz) < EPS:
             return 0.0, self._zeros
         etas = []
         total = 0.0

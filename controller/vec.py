@@ -18,21 +18,21 @@ EPS = 1e-9
 
 def norm(v: Vec) -> float:
     vx, vy, vz = v
-    return math.sqrt(vx * vx + vy * vy + vz * vz)
+    return math.hypot(vx, vy, vz)
 
 
 def angle(a: Vec, b: Vec) -> float:
     """angle(a, b) = atan2(|a x b|, a . b), in [0, pi] (rad)."""
     ax, ay, az = a
     bx, by, bz = b
-    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
+    cross = math.hypot(ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
+    return math.atan2(cross, ax * bx + ay * by + az * bz)
 
 
 def saturate(v: Vec, limit: float) -> tuple[float, float, float]:
     """v scaled down so that |v| <= limit."""
     vx, vy, vz = v
-    n = math.sqrt(vx * vx + vy * vy + vz * vz)
+    n = math.hypot(vx, vy, vz)
     if n > limit:
         k = limit / n
         return (vx * k, vy * k, vz * k)

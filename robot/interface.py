@@ -14,14 +14,18 @@ Per step (`step`):
 6. joint velocities clipped so the target stays `limit_margin` inside the position limits,
    then scaled uniformly to the velocity limits;
 7. `q_target += qd * dt`; `(q_target, qd)` go to the joint servos.
+
+Steps 1-7 after the kinematics are one function compiled by numba (`_step`): written with
+numpy on 3- to 7-element arrays they were ~30 calls of ~0.5 us each, half of the 1 kHz loop's
+interpreter time. The compiled code keeps the GIL (robot/plant.py says why that matters) and is
+cached beside this file after its first compilation.
 """
 
 import math
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
-from scipy.linalg.lapack import dpotrf, dpotrs
+from numba import njit
 
 from robot.kinematics import Kinematics
 from robot.model import HOME_Q
@@ -91,62 +95,171 @@ class InterfaceParams:
         check_range("limit_margin", self.limit_margin, 0.0, 0.2)
 
 
-class RateLimiter:
-    """libfranka's `limitRate` for a 3-vector velocity at period DT (norm bounds).
+@njit(cache=True)
+def limit_rate(velocity, acceleration, d0, d1, d2, max_velocity, max_acceleration, max_jerk):
+    """libfranka's `limitRate` for a 3-vector at period DT (norm bounds): move `velocity`
+    ((3,), units/s) toward the desired (d0, d1, d2) within the limits, from the last
+    `velocity` and `acceleration` ((3,), units/s^2), both updated in place.
 
-    The jerk and acceleration bounds are projections onto balls, which never increase the
-    step they clip, so each bound survives the next; the velocity bound works through a
-    "safe" acceleration that shrinks to zero as the speed nears its limit at no more than the
-    jerk limit, as in libfranka.
+    The jerk and acceleration bounds are projections onto balls, which never increase the step
+    they clip, so each bound survives the next; the velocity bound works through a "safe"
+    acceleration that shrinks to zero as the speed nears its limit at no more than the jerk
+    limit, as in libfranka.
     """
+    v0, v1, v2 = velocity[0], velocity[1], velocity[2]
+    a0, a1, a2 = acceleration[0], acceleration[1], acceleration[2]
+    # jerk = ((desired - v) / DT - a) / DT, clipped to the jerk ball
+    j0 = ((d0 - v0) / DT - a0) / DT
+    j1 = ((d1 - v1) / DT - a1) / DT
+    j2 = ((d2 - v2) / DT - a2) / DT
+    norm = math.sqrt(j0 * j0 + j1 * j1 + j2 * j2)
+    if norm > max_jerk:
+        s = max_jerk / norm
+        j0, j1, j2 = j0 * s, j1 * s, j2 * s
+    a0, a1, a2 = a0 + j0 * DT, a1 + j1 * DT, a2 + j2 * DT
+    # Accelerating toward the velocity limit is capped by the safe acceleration, which falls
+    # to zero at the limit no faster than the jerk limit allows; slowing down is not.
+    if a0 * v0 + a1 * v1 + a2 * v2 > 0.0:
+        speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        cap = (max_jerk / max_acceleration) * (max_velocity - speed)
+        cap = min(max_acceleration, max(0.0, cap))
+    else:
+        cap = max_acceleration
+    norm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    if norm > cap:
+        s = cap / norm
+        a0, a1, a2 = a0 * s, a1 * s, a2 * s
+    acceleration[0], acceleration[1], acceleration[2] = a0, a1, a2
+    velocity[0], velocity[1], velocity[2] = v0 + a0 * DT, v1 + a1 * DT, v2 + a2 * DT
 
-    def __init__(self, max_velocity: float, max_acceleration: float, max_jerk: float) -> None:
-        """Limits in units/s, units/s^2, units/s^3."""
-        self.max_velocity = max_velocity
-        self.max_acceleration = max_acceleration
-        self.max_jerk = max_jerk
-        self.velocity = np.zeros(3)
-        """Last limited velocity."""
-        self.acceleration = np.zeros(3)
-        """Last limited acceleration (finite difference of `velocity`)."""
 
-    def reset(self) -> None:
-        """Start from rest."""
-        self.velocity[:] = 0.0
-        self.acceleration[:] = 0.0
+NEAR_PI = math.pi - 1e-2
+"""Rotation angle (rad) above which `log3` takes the axis from the symmetric part of R (the
+skew part, 2 sin(theta) times the axis, vanishes at pi)."""
 
-    def limit(self, d0: float, d1: float, d2: float) -> np.ndarray:
-        """Limit the desired velocity (d0, d1, d2) against the last velocity and
-        acceleration; return the limited velocity (the internal `velocity` buffer)."""
-        # Plain floats: for 3-vectors they are several times faster than numpy calls.
-        v0, v1, v2 = self.velocity.tolist()
-        a0, a1, a2 = self.acceleration.tolist()
-        # jerk = ((desired - v) / DT - a) / DT, clipped to the jerk ball
-        j0 = ((d0 - v0) / DT - a0) / DT
-        j1 = ((d1 - v1) / DT - a1) / DT
-        j2 = ((d2 - v2) / DT - a2) / DT
-        norm = math.sqrt(j0 * j0 + j1 * j1 + j2 * j2)
-        if norm > self.max_jerk:
-            s = self.max_jerk / norm
-            j0, j1, j2 = j0 * s, j1 * s, j2 * s
-        a0, a1, a2 = a0 + j0 * DT, a1 + j1 * DT, a2 + j2 * DT
-        # Accelerating toward the velocity limit is capped by the safe acceleration, which
-        # falls to zero at the limit no faster than the jerk limit allows; slowing down is not.
-        if a0 * v0 + a1 * v1 + a2 * v2 > 0.0:
-            speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-            cap = (self.max_jerk / self.max_acceleration) * (self.max_velocity - speed)
-            cap = min(self.max_acceleration, max(0.0, cap))
-        else:
-            cap = self.max_acceleration
-        norm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-        if norm > cap:
-            s = cap / norm
-            a0, a1, a2 = a0 * s, a1 * s, a2 * s
-        acc = self.acceleration
-        acc[0], acc[1], acc[2] = a0, a1, a2
-        vel = self.velocity
-        vel[0], vel[1], vel[2] = v0 + a0 * DT, v1 + a1 * DT, v2 + a2 * DT
-        return vel
+
+@njit(cache=True)
+def log3(R):
+    """The rotation vector w (rad, (3,)) with exp([w]x) = R, |w| = theta in [0, pi]."""
+    s0, s1, s2 = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]  # 2 sin(theta) axis
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)  # cos(theta)
+    sin2 = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+    theta = math.atan2(0.5 * sin2, c)
+    w = np.empty(3)
+    if theta < NEAR_PI:
+        # theta / (2 sin(theta)), by its series where sin(theta) is too small to divide by
+        k = theta / sin2 if theta > 1e-6 else 0.5 * (1.0 + theta * theta / 6.0)
+        w[0], w[1], w[2] = k * s0, k * s1, k * s2
+        return w
+    # R + R^T = 2 cos(theta) I + 2 (1 - cos(theta)) a a^T: |a_i| from the diagonal, the signs
+    # relative to the largest component from the off-diagonal, its own from the skew part.
+    one_c = 1.0 - c
+    for i in range(3):
+        w[i] = math.sqrt(max(0.0, (R[i, i] - c) / one_c))
+    m = 0 if w[0] >= w[1] and w[0] >= w[2] else (1 if w[1] >= w[2] else 2)
+    skew = (s0, s1, s2)[m]
+    if skew < 0.0:
+        w[m] = -w[m]
+    for i in range(3):
+        if i != m:
+            w[i] = 0.5 * (R[i, m] + R[m, i]) / (one_c * w[m])
+    w *= theta
+    return w
+
+
+@njit(cache=True)
+def _cholesky(jac, lam2, factor):
+    """Lower Cholesky factor of J J^T + lam2 I into `factor` ((6, 6), lower triangle); the
+    product of its diagonal, sqrt(det), or 0 where the matrix is not positive definite."""
+    n = jac.shape[0]
+    product = 1.0
+    for j in range(n):
+        for i in range(j, n):
+            a = lam2 if i == j else 0.0
+            for k in range(jac.shape[1]):
+                a += jac[i, k] * jac[j, k]
+            for k in range(j):
+                a -= factor[i, k] * factor[j, k]
+            if i == j:
+                if not a > 0.0:
+                    return 0.0
+                factor[j, j] = math.sqrt(a)
+                product *= factor[j, j]
+            else:
+                factor[i, j] = a / factor[j, j]
+    return product
+
+
+@njit(cache=True)
+def _solve(factor, b):
+    """y with L L^T y = b, in place of b (L the lower `factor`)."""
+    n = b.shape[0]
+    for i in range(n):
+        for k in range(i):
+            b[i] -= factor[i, k] * b[k]
+        b[i] /= factor[i, i]
+    for i in range(n - 1, -1, -1):
+        for k in range(i + 1, n):
+            b[i] -= factor[k, i] * b[k]
+        b[i] /= factor[i, i]
+
+
+# Rows of the interface's `_state` and of its `_bounds` (see `CartesianVelocityInterface`).
+FILTERED, VELOCITY, ACCELERATION, ANGULAR_VELOCITY, ANGULAR_ACCELERATION = range(5)
+HOME, LOW, HIGH, INV_QD_MAX = range(4)
+
+
+@njit(cache=True)
+def _step(v, jac, rotation, reference, limits, gains, bounds, state, q, qd, factor, twist):
+    """Steps 1-7 of the module docstring for one period; returns whether `v` was invalid.
+
+    v (3,) m/s; jac (6, 7) and rotation (3, 3) at q; reference (3, 3) the orientation held;
+    limits (6,) translational then rotational velocity, acceleration, jerk; gains (5,) filter,
+    orientation, damping, manipulability threshold, posture; bounds (4, 7) and state (5, 3)
+    by the rows above. Updates state, q and qd (rad, rad/s) in place; factor (6, 6) and
+    twist (6,) are scratch.
+    """
+    v0, v1, v2 = v[0], v[1], v[2]
+    invalid = not (math.isfinite(v0) and math.isfinite(v1) and math.isfinite(v2))
+    if invalid:
+        v0 = v1 = v2 = 0.0
+    filtered, g = state[FILTERED], gains[0]
+    filtered[0] += g * (v0 - filtered[0])
+    filtered[1] += g * (v1 - filtered[1])
+    filtered[2] += g * (v2 - filtered[2])
+    velocity = state[VELOCITY]
+    limit_rate(velocity, state[ACCELERATION], filtered[0], filtered[1], filtered[2],
+               limits[0], limits[1], limits[2])  # fmt: skip
+    error = log3(reference @ rotation.T)
+    k = gains[1]
+    angular = state[ANGULAR_VELOCITY]
+    limit_rate(angular, state[ANGULAR_ACCELERATION], k * error[0], k * error[1], k * error[2],
+               limits[3], limits[4], limits[5])  # fmt: skip
+    twist[:3] = velocity
+    twist[3:] = angular
+
+    # qd = z + J^T (J J^T + lambda^2 I)^-1 (xi - J z): DLS task plus null-space posture z;
+    # the manipulability sqrt(det(J J^T)) is the product of the Cholesky factor's diagonal.
+    damping, threshold = gains[2], gains[3]
+    w = _cholesky(jac, 0.0, factor)
+    if w < threshold:
+        lam = damping * (1.0 - w / threshold)
+        _cholesky(jac, lam * lam, factor)
+    posture = gains[4] * (bounds[HOME] - q)
+    twist -= jac @ posture
+    _solve(factor, twist)
+    qd[:] = jac.T @ twist + posture
+
+    # Uniform scaling keeps the Cartesian direction; clipping the next target into the
+    # position band afterwards only shortens single joints' steps, so both limits hold.
+    scale = np.max(np.abs(qd) * bounds[INV_QD_MAX])
+    if scale > 1.0:
+        qd /= scale
+    for i in range(q.shape[0]):
+        new = min(max(q[i] + qd[i] * DT, bounds[LOW, i]), bounds[HIGH, i])
+        qd[i] = (new - q[i]) / DT
+        q[i] = new
+    return invalid
 
 
 class CartesianVelocityInterface:
@@ -158,23 +271,25 @@ class CartesianVelocityInterface:
         self.params = params
         self.kinematics = kinematics
         p = params
-        self.translation = RateLimiter(p.max_velocity, p.max_acceleration, p.max_jerk)
-        """Rate limiter of the commanded EE linear velocity (m/s)."""
-        self.rotation = RateLimiter(
-            p.max_rotational_velocity, p.max_rotational_acceleration, p.max_rotational_jerk
-        )
-        """Rate limiter of the commanded EE angular velocity (rad/s)."""
+        self._limits = np.array([
+            p.max_velocity, p.max_acceleration, p.max_jerk,
+            p.max_rotational_velocity, p.max_rotational_acceleration, p.max_rotational_jerk,
+        ])  # fmt: skip
         if p.cutoff_frequency is None:
-            self._filter_gain = 1.0
+            filter_gain = 1.0
         else:
-            self._filter_gain = DT / (DT + 1.0 / (2.0 * math.pi * p.cutoff_frequency))
+            filter_gain = DT / (DT + 1.0 / (2.0 * math.pi * p.cutoff_frequency))
+        self._gains = np.array([
+            filter_gain, p.orientation_gain, p.damping, p.manipulability_threshold,
+            p.posture_gain,
+        ])  # fmt: skip
         margin = p.limit_margin
         self._lower = kinematics.lower + margin
         self._upper = kinematics.upper - margin
-        self._inv_qd_max = 1.0 / kinematics.velocity_limit
-        self._home = np.clip(HOME_Q, self._lower, self._upper)
-        self._low = self._lower.copy()
-        self._high = self._upper.copy()
+        self._bounds = np.empty((4, 7))
+        self._bounds[HOME] = np.clip(HOME_Q, self._lower, self._upper)
+        self._bounds[INV_QD_MAX] = 1.0 / kinematics.velocity_limit
+        self._state = np.zeros((5, 3))
         self.q_target = np.zeros(7)
         """Joint position target (rad, (7,))."""
         self.qd_target = np.zeros(7)
@@ -183,12 +298,8 @@ class CartesianVelocityInterface:
         """EE orientation held (world from EE)."""
         self.invalid_input = False
         """True when the last command was non-finite (replaced by zero)."""
-        self._filtered = (0.0, 0.0, 0.0)
+        self._factor = np.zeros((6, 6))
         self._twist = np.zeros(6)
-        self._posture = np.zeros(7)
-        self._damped = np.zeros((6, 6))
-        self._ratio = np.zeros(7)
-        self._next = np.zeros(7)
 
     def reset(self, q: np.ndarray) -> None:
         """Start at rest at joint configuration `q` (rad, (7,)) and hold the orientation
@@ -196,11 +307,9 @@ class CartesianVelocityInterface:
         self.q_target[:] = q
         self.qd_target[:] = 0.0
         # The target keeps `limit_margin` from the limits, or stays no nearer than it starts.
-        np.minimum(self._lower, self.q_target, out=self._low)
-        np.maximum(self._upper, self.q_target, out=self._high)
-        self._filtered = (0.0, 0.0, 0.0)
-        self.translation.reset()
-        self.rotation.reset()
+        np.minimum(self._lower, self.q_target, out=self._bounds[LOW])
+        np.maximum(self._upper, self.q_target, out=self._bounds[HIGH])
+        self._state[:] = 0.0
         self.invalid_input = False
         self.kinematics.update(self.q_target)
         self.rotation_reference[:] = self.kinematics.rotation
@@ -208,14 +317,17 @@ class CartesianVelocityInterface:
     def hold(self) -> None:
         """Stop at once: zero velocity, the joint target stays where it is."""
         self.qd_target[:] = 0.0
-        self._filtered = (0.0, 0.0, 0.0)
-        self.translation.reset()
-        self.rotation.reset()
+        self._state[:] = 0.0
 
     @property
     def commanded_velocity(self) -> np.ndarray:
         """The rate-limited EE linear velocity of the last step (m/s, (3,))."""
-        return self.translation.velocity
+        return self._state[VELOCITY]
+
+    @property
+    def commanded_angular_velocity(self) -> np.ndarray:
+        """The rate-limited EE angular velocity of the last step (rad/s, (3,))."""
+        return self._state[ANGULAR_VELOCITY]
 
     def step(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance one period with desired EE linear velocity `v` (m/s, (3,), world axes).
@@ -223,57 +335,11 @@ class CartesianVelocityInterface:
         Returns the joint targets `(q_target, qd_target)` (rad, rad/s; internal buffers).
         A non-finite `v` counts as zero and sets `invalid_input`.
         """
-        p = self.params
-        v0, v1, v2 = np.asarray(v, dtype=float).tolist()
-        self.invalid_input = not (math.isfinite(v0) and math.isfinite(v1) and math.isfinite(v2))
-        if self.invalid_input:
-            v0 = v1 = v2 = 0.0
-        # the low-pass in plain floats, as the rate limits
-        f0, f1, f2 = self._filtered
-        gain = self._filter_gain
-        f0, f1, f2 = f0 + gain * (v0 - f0), f1 + gain * (v1 - f1), f2 + gain * (v2 - f2)
-        self._filtered = (f0, f1, f2)
-        twist = self._twist
-        twist[:3] = self.translation.limit(f0, f1, f2)
-
         kin = self.kinematics
         kin.update(self.q_target)
-        e0, e1, e2 = pin.log3(self.rotation_reference @ kin.rotation.T).tolist()
-        k = p.orientation_gain
-        twist[3:] = self.rotation.limit(k * e0, k * e1, k * e2)
-
-        jac = kin.jacobian
-        # matmul, not dot: numpy's dot calls BLAS, which releases the GIL (robot/plant.py)
-        jjt = np.matmul(jac, jac.T, out=self._damped)
-        # Cholesky J J^T = U^T U: the manipulability sqrt(det(J J^T)) is the product of U's
-        # diagonal, and the same factor solves the system (LAPACK directly: numpy's det and
-        # solve cost 4x more on a 6x6).
-        factor, info = dpotrf(jjt)
-        w = math.prod(factor.diagonal().tolist()) if info == 0 else 0.0
-        if w < p.manipulability_threshold:
-            lam = p.damping * (1.0 - w / p.manipulability_threshold)
-            jjt.flat[::7] += lam * lam
-            factor, info = dpotrf(jjt)
-        # qd = z + J^T (J J^T + lambda^2 I)^-1 (xi - J z): DLS task plus null-space posture z
-        posture = np.subtract(self._home, self.q_target, out=self._posture)
-        posture *= p.posture_gain
-        qd = self.qd_target
-        qd[:] = jac.T @ dpotrs(factor, twist - jac @ posture)[0]
-        qd += posture
-
-        # Uniform scaling keeps the Cartesian direction; clipping the next target into the
-        # position band afterwards only shortens single joints' steps, so both limits hold.
-        ratio = np.abs(qd, out=self._ratio)
-        ratio *= self._inv_qd_max
-        scale = max(ratio.tolist())
-        if scale > 1.0:
-            qd *= 1.0 / scale
-        q = self.q_target
-        new = np.multiply(qd, DT, out=self._next)
-        new += q
-        np.minimum(new, self._high, out=new)
-        np.maximum(new, self._low, out=new)
-        np.subtract(new, q, out=qd)
-        qd *= 1.0 / DT
-        q[:] = new
-        return self.q_target, qd
+        self.invalid_input = _step(
+            np.asarray(v, dtype=float), kin.jacobian, kin.rotation, self.rotation_reference,
+            self._limits, self._gains, self._bounds, self._state, self.q_target,
+            self.qd_target, self._factor, self._twist,
+        )  # fmt: skip
+        return self.q_target, self.qd_target

@@ -102,7 +102,7 @@ def test_rotational_velocity_is_rate_limited(interface):
     w = []
     for _ in range(200):
         interface.step(np.array([0.3, -0.3, 0.2]))
-        w.append(interface.rotation.velocity.copy())
+        w.append(interface.commanded_angular_velocity.copy())
     w = np.vstack([np.zeros(3), w])
     p = interface.params
     assert np.linalg.norm(w, axis=1).max() <= p.max_rotational_velocity
@@ -182,3 +182,50 @@ def test_driving_into_limits_stays_finite_and_inside(direction):
         assert np.all(state.q >= kin.lower) and np.all(state.q <= kin.upper), state.q
         assert np.isfinite(robot.interface.q_target).all()
     assert not robot.plant.warnings()
+
+
+def _rotations():
+    """Rotation vectors of every size, the small and the near-pi ones included."""
+    axis = st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda a: np.linalg.norm(a) > 1e-3)
+    theta = st.one_of(
+        st.floats(0.0, math.pi),
+        st.floats(0.0, 1e-5),
+        st.floats(math.pi - 2e-2, math.pi),
+    )
+    return st.builds(lambda a, t: t * np.array(a) / np.linalg.norm(a), axis, theta)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_rotations())
+def test_log3_inverts_the_exponential_like_pinocchio(w):
+    import pinocchio as pin
+
+    from robot.interface import log3
+
+    R = pin.exp3(w)
+    got = log3(R)
+    np.testing.assert_allclose(pin.exp3(got), R, atol=1e-12)
+    assert np.linalg.norm(got) <= math.pi + 1e-12
+    if np.linalg.norm(w) < math.pi - 1e-6:  # at pi, w and -w are the same rotation
+        np.testing.assert_allclose(got, w, atol=1e-9)
+        np.testing.assert_allclose(got, pin.log3(R), atol=1e-9)
+
+
+def test_cholesky_factor_solves_and_reports_the_manipulability():
+    from robot.interface import _cholesky, _solve
+
+    rng = np.random.default_rng(3)
+    jac = rng.normal(size=(6, 7))
+    factor = np.zeros((6, 6))
+    for lam2 in (0.0, 0.01):
+        w = _cholesky(jac, lam2, factor)
+        A = jac @ jac.T + lam2 * np.eye(6)
+        assert w == pytest.approx(math.sqrt(np.linalg.det(A)), rel=1e-12)
+        b = rng.normal(size=6)
+        y = b.copy()
+        _solve(factor, y)
+        np.testing.assert_allclose(A @ y, b, atol=1e-12)
+    singular = jac.copy()
+    singular[5] = singular[4]
+    assert _cholesky(singular, 0.0, factor) < 1e-6  # zero, or the rounding of it
+    assert _cholesky(np.zeros((6, 7)), 0.0, factor) == 0.0
