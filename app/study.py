@@ -171,8 +171,8 @@ def record_from_rows(
 ) -> TrialRecord:
     """Metrics of recorded rows, and the decimated series the report plots."""
     trace = trace_from_samples(rows)
-    metrics = trial_metrics(trace, path, params)
     bounds = loop_boundaries(path.progress(trace.x), params.loops)
+    metrics = trial_metrics(trace, path, params, bounds)
     analysed = analysed_loops(bounds, len(rows), params)[1].astype(float)
     v_h, v_s = trace.v_h[::DECIMATION], trace.v_s[::DECIMATION]
     samples = {

@@ -189,10 +189,18 @@ def analysed_loops(bounds: list[int], n: int, params: MetricParams) -> tuple[lis
     return marks, mask
 
 
-def trial_metrics(trace: Trace, path: Path, params: MetricParams | None = None) -> TrialMetrics:
-    """Every metric of DESIGN.md over the analysed loops of `trace` on `path`."""
+def trial_metrics(
+    trace: Trace,
+    path: Path,
+    params: MetricParams | None = None,
+    bounds: list[int] | None = None,
+) -> TrialMetrics:
+    """Every metric of DESIGN.md over the analysed loops of `trace` on `path`; `bounds`, the
+    trace's `loop_boundaries` where the caller has them already (a polyline's progress costs
+    a nearest-point search per sample)."""
     params = params or MetricParams()
-    bounds = loop_boundaries(path.progress(trace.x), params.loops)
+    if bounds is None:
+        bounds = loop_boundaries(path.progress(trace.x), params.loops)
     complete = len(bounds) == params.loops
     marks, sel = analysed_loops(bounds, len(trace.t), params)
     loop_times = tuple(float(trace.t[b] - trace.t[a]) for a, b in pairwise(marks))

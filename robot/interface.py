@@ -16,9 +16,10 @@ Per step (`step`):
 7. `q_target += qd * dt`; `(q_target, qd)` go to the joint servos.
 
 Steps 1-7 after the kinematics are one function compiled by numba (`_step`): written with
-numpy on 3- to 7-element arrays they were ~30 calls of ~0.5 us each, half of the 1 kHz loop's
-interpreter time. The compiled code keeps the GIL (robot/plant.py says why that matters) and is
-cached beside this file after its first compilation.
+numpy on 3- to 7-element arrays they were ~30 calls of ~0.5 us each, a third of the 1 kHz
+loop's time. The compiled code keeps the GIL (robot/plant.py says why that matters). It is
+compiled when this module is first imported in a checkout (~5 s) and loaded from numba's cache
+in `__pycache__` after that (~0.5 s).
 """
 
 import math
@@ -95,7 +96,11 @@ class InterfaceParams:
         check_range("limit_margin", self.limit_margin, 0.0, 0.2)
 
 
-@njit(cache=True)
+# Signatures given, so each function compiles (or loads from numba's cache) when this module is
+# imported, not at its first call: that is inside the 1 kHz loop, and loading took 0.5 s.
+# The layouts are those passed: pinocchio's rotation is column-major, the rest row-major, and a
+# caller's command vector may be strided.
+@njit("void(f8[:], f8[:], f8, f8, f8, f8, f8, f8)", cache=True)
 def limit_rate(velocity, acceleration, d0, d1, d2, max_velocity, max_acceleration, max_jerk):
     """libfranka's `limitRate` for a 3-vector at period DT (norm bounds): move `velocity`
     ((3,), units/s) toward the desired (d0, d1, d2) within the limits, from the last
@@ -138,7 +143,7 @@ NEAR_PI = math.pi - 1e-2
 skew part, 2 sin(theta) times the axis, vanishes at pi)."""
 
 
-@njit(cache=True)
+@njit("f8[:](f8[:, :])", cache=True)
 def log3(R):
     """The rotation vector w (rad, (3,)) with exp([w]x) = R, |w| = theta in [0, pi]."""
     s0, s1, s2 = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]  # 2 sin(theta) axis
@@ -167,7 +172,7 @@ def log3(R):
     return w
 
 
-@njit(cache=True)
+@njit("f8(f8[:, :], f8, f8[:, :])", cache=True)
 def _cholesky(jac, lam2, factor):
     """Lower Cholesky factor of J J^T + lam2 I into `factor` ((6, 6), lower triangle); the
     product of its diagonal, sqrt(det), or 0 where the matrix is not positive definite."""
@@ -190,7 +195,7 @@ def _cholesky(jac, lam2, factor):
     return product
 
 
-@njit(cache=True)
+@njit("void(f8[:, :], f8[:])", cache=True)
 def _solve(factor, b):
     """y with L L^T y = b, in place of b (L the lower `factor`)."""
     n = b.shape[0]
@@ -209,7 +214,11 @@ FILTERED, VELOCITY, ACCELERATION, ANGULAR_VELOCITY, ANGULAR_ACCELERATION = range
 HOME, LOW, HIGH, INV_QD_MAX = range(4)
 
 
-@njit(cache=True)
+@njit(
+    "b1(f8[:], f8[:, ::1], f8[::1, :], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1],"
+    " f8[::1], f8[::1], f8[:, ::1], f8[::1])",
+    cache=True,
+)
 def _step(v, jac, rotation, reference, limits, gains, bounds, state, q, qd, factor, twist):
     """Steps 1-7 of the module docstring for one period; returns whether `v` was invalid.
 

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from controller import Circle, ParameterError, Polyline
-from controller.metrics import MetricParams, Trace, disagreement_series, trial_metrics
+from controller.metrics import (
+    MetricParams,
+    Trace,
+    disagreement_series,
+    loop_boundaries,
+    trial_metrics,
+)
 
 CIRCLE = Circle((0.0, 0.0, 0.0), 0.05)
 DT = 1e-3
@@ -39,6 +45,14 @@ def test_loops_are_segmented_and_the_first_discarded():
     assert m.eta_exec == pytest.approx(7.5 / 13.5, abs=1e-3)
     assert m.eta_h == pytest.approx(0.9) and m.eta_h_std == pytest.approx(0.0, abs=1e-12)
     assert m.factors["exec_smoothness"] == pytest.approx((0.6, 0.0))
+
+
+def test_loop_boundaries_given_by_the_caller_are_the_ones_used():
+    trace = circle_trace()
+    bounds = loop_boundaries(CIRCLE.progress(trace.x), MetricParams().loops)
+    assert trial_metrics(trace, CIRCLE, bounds=bounds) == trial_metrics(trace, CIRCLE)
+    # fewer boundaries than loops: an incomplete trial, whatever the samples say
+    assert not trial_metrics(trace, CIRCLE, bounds=bounds[:2]).complete
 
 
 def test_rmspe_of_a_circle_ten_percent_too_large_is_ten_percent():

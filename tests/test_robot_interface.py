@@ -229,3 +229,14 @@ def test_cholesky_factor_solves_and_reports_the_manipulability():
     singular[5] = singular[4]
     assert _cholesky(singular, 0.0, factor) < 1e-6  # zero, or the rounding of it
     assert _cholesky(np.zeros((6, 7)), 0.0, factor) == 0.0
+
+
+def test_the_compiled_step_is_ready_at_import():
+    """Compiled, or loaded from numba's cache, on import: a first step inside the 1 kHz loop
+    would otherwise stall it for the 0.5 s of loading."""
+    code = (
+        "import robot.interface as i\n"
+        "for f in (i._step, i.limit_rate, i.log3, i._cholesky, i._solve):\n"
+        "    assert len(f.signatures) == 1, f'{f.__name__} is not compiled'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
