@@ -253,7 +253,10 @@ def _step(v, jac, rotation, reference, limits, gains, bounds, state, q, qd, fact
     w = _cholesky(jac, 0.0, factor)
     if w < threshold:
         lam = damping * (1.0 - w / threshold)
-        _cholesky(jac, lam * lam, factor)
+        if _cholesky(jac, lam * lam, factor) == 0.0:
+            # singular and undamped (damping = 0): no solution to follow, so hold still
+            qd[:] = 0.0
+            return invalid
     posture = gains[4] * (bounds[HOME] - q)
     twist -= jac @ posture
     _solve(factor, twist)

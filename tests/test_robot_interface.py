@@ -240,3 +240,12 @@ def test_the_compiled_step_is_ready_at_import():
         "    assert len(f.signatures) == 1, f'{f.__name__} is not compiled'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_an_undamped_singular_pose_holds_still_and_finite():
+    """q = 0 (the arm upright) is singular: with damping 0 nothing solves the DLS system."""
+    interface = CartesianVelocityInterface(Kinematics(BUNDLED_PATH), InterfaceParams(damping=0.0))
+    interface.reset(np.zeros(7))
+    q, qd = interface.step(np.array([0.0, 0.0, 0.1]))
+    np.testing.assert_array_equal(q, 0.0)
+    np.testing.assert_array_equal(qd, 0.0)
