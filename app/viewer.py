@@ -18,6 +18,7 @@ import logging
 import math
 import threading
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -33,6 +34,15 @@ from controller.params import MODES
 from robot.model import EE_SITE, HOME_Q, JOINT_NAMES, resolve_model
 
 log = logging.getLogger(__name__)
+
+# viser closes a tab's message buffer before it calls on_client_disconnect, so the view thread
+# can draw one last frame into a buffer that is already closed, and viser warns that the frame
+# will never be delivered. That is the outcome wanted: the disconnect callback stops the tab's
+# drawing right after. (The warning is meant for handles written to long after, which the
+# tabs never keep.)
+warnings.filterwarnings(
+    "ignore", message=r"Queued a \w+ on a closed connection", category=UserWarning
+)
 
 VIEW_RATE_HZ = 30.0
 """Frames per second drawn for every tab (scene, readouts, feedback panel)."""
