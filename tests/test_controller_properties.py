@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from controller import Circle, LawParams, Polyline, make_law
 from controller.follower import follow
 from controller.params import MODES
+from controller.performance import Context, directness, smoothness
 from controller.vec import angle
 
 CIRCLE = Circle((0.5, 0.0, 0.4), 0.05)
@@ -90,3 +91,15 @@ def test_with_the_gate_on_zero_force_makes_v_s_decay_to_zero(offset, fs):
         assert speed <= previous + 1e-15
         previous = speed
     assert previous < 1e-9
+
+
+vector = st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda v: math.hypot(*v) > 1e-6)
+
+
+@settings(max_examples=200, deadline=None)
+@given(vector, vector, vector, st.floats(0.0, 5.0))
+def test_factors_are_the_exponential_of_the_angle(v, v_prev, tangent, slope):
+    """The factors write the angle out for speed: it must be controller.vec.angle's."""
+    context = Context(v_prev, tangent)
+    assert smoothness(v, context, slope) == math.exp(-slope * angle(v_prev, v))
+    assert directness(v, context, slope) == math.exp(-slope * angle(tangent, v))
