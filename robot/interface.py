@@ -347,10 +347,13 @@ class CartesianVelocityInterface:
         Returns the joint targets `(q_target, qd_target)` (rad, rad/s; internal buffers).
         A non-finite `v` counts as zero and sets `invalid_input`.
         """
+        v = np.asarray(v, dtype=float)
+        if v.shape != (3,):  # the compiled step does not check its indices
+            raise ValueError(f"v must be a 3-vector (m/s), got shape {v.shape}")
         kin = self.kinematics
         kin.update(self.q_target)
         self.invalid_input = _step(
-            np.asarray(v, dtype=float), kin.jacobian, kin.rotation, self.rotation_reference,
+            v, kin.jacobian, kin.rotation, self.rotation_reference,
             self._limits, self._gains, self._bounds, self._state, self.q_target,
             self.qd_target, self._factor, self._twist,
         )  # fmt: skip

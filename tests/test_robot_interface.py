@@ -3,6 +3,7 @@ through the real plant, and no simulator on its side."""
 
 import dataclasses
 import math
+import re
 import subprocess
 import sys
 
@@ -249,3 +250,12 @@ def test_an_undamped_singular_pose_holds_still_and_finite():
     q, qd = interface.step(np.array([0.0, 0.0, 0.1]))
     np.testing.assert_array_equal(q, 0.0)
     np.testing.assert_array_equal(qd, 0.0)
+
+
+@pytest.mark.parametrize("shape", [(2,), (4,), (3, 1), ()])
+def test_a_command_that_is_not_a_3_vector_is_refused_by_name(interface, shape):
+    interface.reset(HOME_Q)
+    message = re.escape(f"v must be a 3-vector (m/s), got shape {shape}")
+    with pytest.raises(ValueError, match=message):
+        interface.step(np.zeros(shape))
+    np.testing.assert_array_equal(interface.q_target, HOME_Q)
