@@ -226,7 +226,8 @@ def _step(v, jac, rotation, reference, limits, gains, bounds, state, q, qd, fact
     limits (6,) translational then rotational velocity, acceleration, jerk; gains (5,) filter,
     orientation, damping, manipulability threshold, posture; bounds (4, 7) and state (5, 3)
     by the rows above. Updates state, q and qd (rad, rad/s) in place; factor (6, 6) and
-    twist (6,) are scratch.
+    twist (6,) are scratch (the 3-, 3x3- and 7-element temporaries of the expressions are
+    numba's, on its own heap).
     """
     v0, v1, v2 = v[0], v[1], v[2]
     invalid = not (math.isfinite(v0) and math.isfinite(v1) and math.isfinite(v2))
