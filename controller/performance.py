@@ -12,6 +12,10 @@ from collections.abc import Callable
 
 from controller.vec import EPS, Vec
 
+# This file writes controller.vec's norm and angle(a, b) = atan2(|a x b|, a . b) out rather
+# than call them: they run five and eight times per 1 kHz step, and the extra call levels cost
+# 2-5 % and ~5 % of the law's time (a test checks the factors against controller.vec.angle).
+
 
 class Context:
     """What the factors may look at: the previously executed command and the path tangent."""
@@ -26,10 +30,6 @@ class Context:
         vx, vy, vz = v_prev
         self.moving = math.hypot(vx, vy, vz) >= EPS
         """|v_prev| >= EPS: something was executed (once per step, not once per factor call)."""
-
-
-# The factors write angle(a, b) = atan2(|a x b|, a . b) out rather than call controller.vec.angle:
-# they run eight times per 1 kHz step, and the extra call level was 5 % of the law's time.
 
 
 def smoothness(v: Vec, context: Context, slope: float) -> float:

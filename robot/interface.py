@@ -15,17 +15,18 @@ Per step (`step`):
    then scaled uniformly to the velocity limits;
 7. `q_target += qd * dt`; `(q_target, qd)` go to the joint servos.
 
-Steps 1-7 after the kinematics are one function compiled by numba (`_step`): written with
-numpy on 3- to 7-element arrays they were ~30 calls of ~0.5 us each, a third of the 1 kHz
-loop's time. The compiled code keeps the GIL (robot/plant.py says why that matters). It is
-compiled when this module is first imported in a checkout (~5 s) and loaded from numba's cache
-in `__pycache__` after that (~0.5 s).
+Steps 1-7 after the kinematics and pinocchio's log3 are one function compiled by numba
+(`_step`): written with numpy on 3- to 7-element arrays they were ~30 calls of ~0.5 us each, a
+third of the 1 kHz loop's time. The compiled code keeps the GIL (robot/plant.py says why that
+matters). It is compiled when this module is first imported in a checkout (~5 s) and loaded
+from numba's cache in `__pycache__` after that (~0.5 s).
 """
 
 import math
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 from numba import njit
 
 from robot.kinematics import Kinematics
@@ -98,8 +99,7 @@ class InterfaceParams:
 
 # Signatures given, so each function compiles (or loads from numba's cache) when this module is
 # imported, not at its first call: that is inside the 1 kHz loop, and loading took 0.5 s.
-# The layouts are those passed: pinocchio's rotation is column-major, the rest row-major, and a
-# caller's command vector may be strided.
+# The layouts are those passed: row-major, except a caller's command vector, which may be strided.
 @njit("void(f8[:], f8[:], f8, f8, f8, f8, f8, f8)", cache=True)
 def limit_rate(velocity, acceleration, d0, d1, d2, max_velocity, max_acceleration, max_jerk):
     """libfranka's `limitRate` for a 3-vector at period DT (norm bounds): move `velocity`
@@ -136,40 +136,6 @@ def limit_rate(velocity, acceleration, d0, d1, d2, max_velocity, max_acceleratio
         a0, a1, a2 = a0 * s, a1 * s, a2 * s
     acceleration[0], acceleration[1], acceleration[2] = a0, a1, a2
     velocity[0], velocity[1], velocity[2] = v0 + a0 * DT, v1 + a1 * DT, v2 + a2 * DT
-
-
-NEAR_PI = math.pi - 1e-2
-"""Rotation angle (rad) above which `log3` takes the axis from the symmetric part of R (the
-skew part, 2 sin(theta) times the axis, vanishes at pi)."""
-
-
-@njit("f8[:](f8[:, :])", cache=True)
-def log3(R):
-    """The rotation vector w (rad, (3,)) with exp([w]x) = R, |w| = theta in [0, pi]."""
-    s0, s1, s2 = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]  # 2 sin(theta) axis
-    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)  # cos(theta)
-    sin2 = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
-    theta = math.atan2(0.5 * sin2, c)
-    w = np.empty(3)
-    if theta < NEAR_PI:
-        # theta / (2 sin(theta)), by its series where sin(theta) is too small to divide by
-        k = theta / sin2 if theta > 1e-6 else 0.5 * (1.0 + theta * theta / 6.0)
-        w[0], w[1], w[2] = k * s0, k * s1, k * s2
-        return w
-    # R + R^T = 2 cos(theta) I + 2 (1 - cos(theta)) a a^T: |a_i| from the diagonal, the signs
-    # relative to the largest component from the off-diagonal, its own from the skew part.
-    one_c = 1.0 - c
-    for i in range(3):
-        w[i] = math.sqrt(max(0.0, (R[i, i] - c) / one_c))
-    m = 0 if w[0] >= w[1] and w[0] >= w[2] else (1 if w[1] >= w[2] else 2)
-    skew = (s0, s1, s2)[m]
-    if skew < 0.0:
-        w[m] = -w[m]
-    for i in range(3):
-        if i != m:
-            w[i] = 0.5 * (R[i, m] + R[m, i]) / (one_c * w[m])
-    w *= theta
-    return w
 
 
 @njit("f8(f8[:, :], f8, f8[:, :])", cache=True)
@@ -215,18 +181,18 @@ HOME, LOW, HIGH, INV_QD_MAX = range(4)
 
 
 @njit(
-    "b1(f8[:], f8[:, ::1], f8[::1, :], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1],"
-    " f8[::1], f8[::1], f8[:, ::1], f8[::1])",
+    "b1(f8[:], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1],"
+    " f8[::1], f8[:, ::1], f8[::1])",
     cache=True,
 )
-def _step(v, jac, rotation, reference, limits, gains, bounds, state, q, qd, factor, twist):
+def _step(v, jac, error, limits, gains, bounds, state, q, qd, factor, twist):
     """Steps 1-7 of the module docstring for one period; returns whether `v` was invalid.
 
-    v (3,) m/s; jac (6, 7) and rotation (3, 3) at q; reference (3, 3) the orientation held;
+    v (3,) m/s; jac (6, 7) at q; error (3,) rad, log3(R_ref R^T) at q;
     limits (6,) translational then rotational velocity, acceleration, jerk; gains (5,) filter,
     orientation, damping, manipulability threshold, posture; bounds (4, 7) and state (5, 3)
     by the rows above. Updates state, q and qd (rad, rad/s) in place; factor (6, 6) and
-    twist (6,) are scratch (the 3-, 3x3- and 7-element temporaries of the expressions are
+    twist (6,) are scratch (the 6- and 7-element temporaries of the expressions are
     numba's, on its own heap).
     """
     v0, v1, v2 = v[0], v[1], v[2]
@@ -240,7 +206,6 @@ def _step(v, jac, rotation, reference, limits, gains, bounds, state, q, qd, fact
     velocity = state[VELOCITY]
     limit_rate(velocity, state[ACCELERATION], filtered[0], filtered[1], filtered[2],
                limits[0], limits[1], limits[2])  # fmt: skip
-    error = log3(reference @ rotation.T)
     k = gains[1]
     angular = state[ANGULAR_VELOCITY]
     limit_rate(angular, state[ANGULAR_ACCELERATION], k * error[0], k * error[1], k * error[2],
@@ -353,9 +318,9 @@ class CartesianVelocityInterface:
             raise ValueError(f"v must be a 3-vector (m/s), got shape {v.shape}")
         kin = self.kinematics
         kin.update(self.q_target)
+        error = pin.log3(self.rotation_reference @ kin.rotation.T)
         self.invalid_input = _step(
-            v, kin.jacobian, kin.rotation, self.rotation_reference,
-            self._limits, self._gains, self._bounds, self._state, self.q_target,
-            self.qd_target, self._factor, self._twist,
+            v, kin.jacobian, error, self._limits, self._gains, self._bounds, self._state,
+            self.q_target, self.qd_target, self._factor, self._twist,
         )  # fmt: skip
         return self.q_target, self.qd_target

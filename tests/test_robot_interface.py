@@ -185,33 +185,6 @@ def test_driving_into_limits_stays_finite_and_inside(direction):
     assert not robot.plant.warnings()
 
 
-def _rotations():
-    """Rotation vectors of every size, the small and the near-pi ones included."""
-    axis = st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda a: np.linalg.norm(a) > 1e-3)
-    theta = st.one_of(
-        st.floats(0.0, math.pi),
-        st.floats(0.0, 1e-5),
-        st.floats(math.pi - 2e-2, math.pi),
-    )
-    return st.builds(lambda a, t: t * np.array(a) / np.linalg.norm(a), axis, theta)
-
-
-@settings(max_examples=300, deadline=None)
-@given(_rotations())
-def test_log3_inverts_the_exponential_like_pinocchio(w):
-    import pinocchio as pin
-
-    from robot.interface import log3
-
-    R = pin.exp3(w)
-    got = log3(R)
-    np.testing.assert_allclose(pin.exp3(got), R, atol=1e-12)
-    assert np.linalg.norm(got) <= math.pi + 1e-12
-    if np.linalg.norm(w) < math.pi - 1e-6:  # at pi, w and -w are the same rotation
-        np.testing.assert_allclose(got, w, atol=1e-9)
-        np.testing.assert_allclose(got, pin.log3(R), atol=1e-9)
-
-
 def test_cholesky_factor_solves_and_reports_the_manipulability():
     from robot.interface import _cholesky, _solve
 
@@ -237,7 +210,7 @@ def test_the_compiled_step_is_ready_at_import():
     would otherwise stall it for the 0.5 s of loading."""
     code = (
         "import robot.interface as i\n"
-        "for f in (i._step, i.limit_rate, i.log3, i._cholesky, i._solve):\n"
+        "for f in (i._step, i.limit_rate, i._cholesky, i._solve):\n"
         "    assert len(f.signatures) == 1, f'{f.__name__} is not compiled'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
