@@ -1,13 +1,17 @@
-"""The loop in its own process: the command protocol, the snapshots, and the watchdog's three
-triggers (a stalled loop, a step that raises, the servers gone)."""
+"""The loop in processes of its own: the command protocol, the snapshots, sessions shared out over
+two processes with one trial-id sequence, and the watchdog's three triggers (a stalled loop, a
+step that raises, the servers gone)."""
 
 from __future__ import annotations
 
 import math
 import multiprocessing
+import os
+import resource
 import signal
 import sqlite3
 import time
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -16,10 +20,11 @@ from conftest import start_demo
 
 from app.live.loop_process import LoopConfig, serve
 from app.live.manager import ServerFull, SessionManager, SessionNotFound
-from app.live.remote import LoopProcess, LoopRefused, RemoteManager
+from app.live.remote import LoopProcesses, LoopRefused, RemoteManager
+from app.live.scheduler import HELPER_PRIORITY, LOOP_PRIORITY
 from app.live.session import InvalidInput, Session, SessionError
 from app.live.watchdog import WATCHDOG_STALL
-from app.recording.recorder import Recorder
+from app.recording.recorder import WRITER_NICE, Recorder
 from controller import ParameterError
 
 
@@ -34,15 +39,17 @@ def wait_for(condition, timeout=10.0):
 
 
 @pytest.fixture(scope="module")
-def loop(tmp_path_factory):
-    loop = LoopProcess(LoopConfig(2, "bundled", tmp_path_factory.mktemp("data") / "db.sqlite3"))
-    yield loop
-    loop.shutdown()
+def loops(tmp_path_factory):
+    """Two loop processes of one session each."""
+    data = tmp_path_factory.mktemp("data")
+    loops = LoopProcesses(LoopConfig(2, "bundled", data / "db.sqlite3"), count=2)
+    yield loops
+    loops.shutdown()
 
 
 @pytest.fixture
-def remote(loop):
-    manager = RemoteManager(loop, 2, "bundled")
+def remote(loops):
+    manager = RemoteManager(loops, 2, "bundled")
     yield manager
     manager.close_all()
 
@@ -66,7 +73,7 @@ def test_commands_raise_the_loop_process_refusals_as_in_process(remote):
     session.stop_trial()
 
 
-def test_a_state_read_after_a_command_shows_it_and_snapshots_come_unasked(remote, loop):
+def test_a_state_read_after_a_command_shows_it_and_snapshots_come_unasked(remote, loops):
     session = remote.create("headless", mode="standalone")
     session.set_mode("impedance")
     assert session.mode == "impedance" and session.snapshot().mode == "impedance"
@@ -78,14 +85,63 @@ def test_a_state_read_after_a_command_shows_it_and_snapshots_come_unasked(remote
     trial_id = session.start_trial("v1", "dominant")
     assert session.snapshot().trial_status == "running"
     session.stop_trial()
-    assert loop.recorder.flush() and loop.recorder.trial(trial_id)["status"] == "stopped"
+    assert loops.recorder.flush() and loops.recorder.trial(trial_id)["status"] == "stopped"
     session.close()
     assert session.closed and session.id not in [s.id for s in remote.list()]
 
 
+def test_sessions_go_to_the_process_with_room_and_their_trials_share_one_id_sequence(remote, loops):
+    first, second = remote.create("headless"), remote.create("headless")
+    assert {first.loop, second.loop} == set(loops.loops)  # one in each process
+    ids = [first.start_trial("v1", "dominant"), second.start_trial("v2", "non-dominant")]
+    assert ids[1] == ids[0] + 1
+    first.stop_trial()
+    ids.append(first.start_trial("v1", "dominant"))
+    assert ids[2] == ids[1] + 1
+    time.sleep(0.3)
+    first.stop_trial()
+    second.stop_trial()
+    assert loops.recorder.flush()
+    trials = {trial["id"]: trial for trial in loops.recorder.trials()}
+    for trial_id, session in zip(ids, (first, second, first), strict=True):
+        assert trial_id in trials and trials[trial_id]["session_id"] == session.id
+        assert trials[trial_id]["status"] == "stopped"
+        assert loops.recorder.trial(trial_id)["samples"] > 0  # each process's writer wrote
+    first.close()  # its place is free again: the next session goes there
+    assert remote.create("headless").loop is first.loop
+
+
+def test_a_loop_process_runs_its_threads_real_time_the_loop_first_and_its_writer_not(remote, loops):
+    remote.create("headless")  # its loop thread starts with its first session
+    loop = loops.loops[0]
+    tasks = Path(f"/proc/{loop.pid}/task")
+    threads = [int(t.name) for t in tasks.iterdir()]
+    (writer,) = map(int, (tasks / str(loop.pid) / "children").read_text().split())
+    if os.geteuid() != 0 and resource.getrlimit(resource.RLIMIT_RTPRIO)[0] < LOOP_PRIORITY:
+        pytest.skip("real-time priorities are not permitted to this user")
+    real_time = [
+        os.sched_getparam(tid).sched_priority
+        for tid in threads
+        if os.sched_getscheduler(tid) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO
+    ]
+    # The loop thread alone on top; the main thread, the publisher and the recorder's feeder and
+    # listener below it. (The other threads are native pools, OpenBLAS's, which never hold the
+    # GIL.)
+    assert sorted(real_time, reverse=True)[:5] == [LOOP_PRIORITY] + 4 * [HELPER_PRIORITY]
+    assert os.sched_getscheduler(writer) == os.SCHED_OTHER
+    assert os.getpriority(os.PRIO_PROCESS, writer) == WRITER_NICE
+
+
+def test_the_number_of_loop_processes_is_checked():
+    config = LoopConfig(2, "bundled", None)
+    for count in (0, 3):
+        with pytest.raises(ValueError, match=rf"loop processes = {count} is out of range \[1, 2\]"):
+            LoopProcesses(config, count)
+
+
 def test_an_unreachable_arm_refuses_the_start_in_one_line(tmp_path):
     with pytest.raises(LoopRefused) as refused:
-        LoopProcess(LoopConfig(1, "bundled", None, robot_ip="127.0.0.1", franka_params=tmp_path))
+        LoopProcesses(LoopConfig(1, "bundled", None, robot_ip="127.0.0.1", franka_params=tmp_path))
     assert "\n" not in str(refused.value)
 
 

@@ -102,6 +102,8 @@ def test_bad_arguments_exit_2(capsys):
     assert main(["soak", "--sessions", "0"]) == 2
     assert main(["soak", "--minutes", "-1"]) == 2
     assert "out of range" in capsys.readouterr().err
+    assert main(["soak", "--sessions", "2", "--viser-tabs", "3"]) == 2
+    assert "--viser-tabs = 3 is out of range [0, 2]" in capsys.readouterr().err
 
 
 def test_a_server_that_cannot_start_is_reported_with_the_end_of_its_log(tmp_path):

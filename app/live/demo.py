@@ -10,8 +10,9 @@ page require an access token (`--token`, or one generated and printed), given as
 `Authorization: Bearer TOKEN` or `?token=TOKEN`; `--token` on loopback requires it there too.
 
 Every browser tab on the Viser server gets its own session (robot, 1 kHz loop, trial). The
-sessions and their loop run in a process of their own (app.live.loop_process), which shares no
-interpreter with the servers here. Trials go to DATA/pbsc.sqlite3. Ctrl-C (SIGINT) or SIGTERM
+sessions and their loop run in processes of their own (app.live.loop_process; by default one
+per core, at most one per session: `--loop-processes`), which share no interpreter with the
+servers here. Trials go to DATA/pbsc.sqlite3. Ctrl-C (SIGINT) or SIGTERM
 stops it: sessions end (running trials 'stopped') and every recorded sample is written before
 exit.
 """
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import os
 import secrets
 import signal
 import sys
@@ -32,7 +34,7 @@ import uvicorn
 from app.live.api import create_app
 from app.live.feedback import WS_MAX_BYTES
 from app.live.loop_process import LoopConfig
-from app.live.remote import LoopProcess, LoopRefused, RemoteManager
+from app.live.remote import LoopProcesses, LoopRefused, RemoteManager
 from app.live.study import Study
 from robot.model import ModelError
 from robot.robot import Robot
@@ -53,6 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-sessions", type=int, default=4, help="session cap (browser tabs + headless)"
     )
+    parser.add_argument(
+        "--loop-processes", type=int, metavar="N",
+        help="processes the sessions' 1 kHz loops run in (default: one per core, at most one "
+        "per session; 1 with --robot franka)",
+    )  # fmt: skip
     parser.add_argument(
         "--robot", choices=("sim", "franka"), default="sim",
         help="sim: a simulated FR3 per session (default); franka: one real FR3 (docs/franka.md)",
@@ -138,17 +145,25 @@ def run(args: argparse.Namespace) -> int:
             return _refuse("--robot franka needs --robot-ip IP (the arm's FCI address)")
         robot_ip = args.robot_ip
         args.max_sessions = 1
+    processes = args.loop_processes
+    if processes is None:
+        processes = min(len(os.sched_getaffinity(0)), args.max_sessions)
+    elif not 1 <= processes <= args.max_sessions:
+        return _refuse(
+            f"--loop-processes = {processes} is out of range [1, {args.max_sessions}] "
+            "(the session cap; 1 with --robot franka)"
+        )
     token, access_lines = access(args.host, args.token)
     config = LoopConfig(
         args.max_sessions, args.model, args.data / DB_NAME, robot_ip, args.franka_params
     )
     try:
-        loop = LoopProcess(config)
+        loops = LoopProcesses(config, processes)
     except LoopRefused as error:
         return _refuse(str(error))
-    recorder = loop.recorder
+    recorder = loops.recorder
     print(recorder.message)
-    manager = RemoteManager(loop, args.max_sessions, args.model)
+    manager = RemoteManager(loops, args.max_sessions, args.model)
     study = Study(recorder)
     server = uvicorn.Server(
         uvicorn.Config(
@@ -199,6 +214,6 @@ def run(args: argparse.Namespace) -> int:
     server.should_exit = True
     api_thread.join(timeout=5.0)
     study.close()
-    loop.shutdown()
+    loops.shutdown()
     print("stopped; recordings written.", flush=True)
     return status

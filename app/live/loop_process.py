@@ -1,15 +1,20 @@
 """The loop process: the live sessions and their 1 kHz loop, out of the servers' interpreter.
 
-`pbsc demo` starts it (app.live.remote.LoopProcess) with a `LoopConfig`. In it run the
-`SessionManager` with its `LoopScheduler` (its thread at real-time priority where permitted),
-every session's robot, law and trial, and the `Recorder` that feeds the writer process; so no
-GIL is shared with Viser or FastAPI, whose requests, frames and garbage collections used to
-delay the loop's steps (docs/soak.md). Its threads:
+`pbsc demo` starts one or more (app.live.remote.LoopProcesses), each with a `LoopConfig`. In
+each run a `SessionManager` with its `LoopScheduler` (its thread at real-time priority where
+permitted), its sessions' robots, laws and trials, and the `Recorder` that feeds its writer
+process; so no GIL is shared with Viser or FastAPI, whose requests, frames and garbage
+collections used to delay the loop's steps, nor with the other loop processes' sessions
+(docs/soak.md). Its threads:
 
 - the main thread runs the servers' commands (app.live.commands), one at a time, in order;
 - the loop thread steps the sessions;
 - the publisher sends, every PUBLISH_PERIOD, the snapshots built since its last send, so the
-  views read them without a round trip (the loop thread never waits on the pipe).
+  views read them without a round trip (the loop thread never waits on the pipe);
+- the recorder's feeder and listener talk to its writer process.
+
+All run at real-time priority where permitted, the loop thread above the others
+(app.live.scheduler: LOOP_PRIORITY, HELPER_PRIORITY); the writer process does not.
 
 Its watchdog (app.live.watchdog) stops every robot when a step raises, when the servers are
 gone (the command pipe closes: their process died; or SIGTERM comes), and, with a real arm
@@ -35,10 +40,11 @@ from typing import TYPE_CHECKING
 
 from app.live.commands import Command, Done, Failed, Published, Refused, Reply, Shutdown, Started
 from app.live.manager import ServerFull, SessionManager
+from app.live.scheduler import HELPER_PRIORITY, raise_priority
 from app.live.session import PUBLISH_PERIOD
 from app.live.snapshot import Snapshot
 from app.live.watchdog import WATCHDOG_STALL
-from app.recording.recorder import Recorder, RecordingUnavailable
+from app.recording.recorder import Recorder, RecordingUnavailable, TrialIds
 from robot.seam import Arm
 
 if TYPE_CHECKING:
@@ -56,7 +62,7 @@ class LoopConfig:
     """What the loop process runs: the options of `pbsc demo` it needs."""
 
     cap: int
-    """Session cap (1 with a real arm)."""
+    """Session cap of this process (1 with a real arm)."""
     model: str
     """FR3 model of the simulated robots ("bundled", "menagerie" or an MJCF path)."""
     db_path: FilePath | None
@@ -90,9 +96,12 @@ def connect_franka(address: str, params_file: FilePath | None) -> FrankaRobot:
     return FrankaRobot(address, params)
 
 
-def main(config: LoopConfig, commands: Connection, published: Connection) -> None:
+def main(
+    config: LoopConfig, trial_ids: TrialIds, commands: Connection, published: Connection
+) -> None:
     """The loop process's body: start, answer commands until `Shutdown` or the servers are
-    gone, then end every session and write everything."""
+    gone, then end every session and write everything. Its trials take their ids from
+    `trial_ids`, shared by every loop process of the servers."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _terminate)
     arm: Arm | None = None
@@ -109,13 +118,16 @@ def main(config: LoopConfig, commands: Connection, published: Connection) -> Non
         # stalls are the machine's, and would stop the arm at every one.
         if franka.params.enforce_realtime:
             stall_bound = WATCHDOG_STALL
-    recorder = Recorder(config.db_path)
+    recorder = Recorder(config.db_path, trial_ids=trial_ids)
     manager = SessionManager(config.cap, recorder, config.model, arm, stall_bound=stall_bound)
     published.send(Started(recorder.db_path, recorder.ok, recorder.message))
     publisher = threading.Thread(
         target=_publish, args=(manager, published), name="loop-publisher", daemon=True
     )
     publisher.start()
+    for thread in threading.enumerate():  # this one, the publisher, the recorder's two
+        if thread.native_id is not None:
+            raise_priority(thread.native_id, HELPER_PRIORITY)
     shutdown = False
     try:
         shutdown = serve(manager, commands)

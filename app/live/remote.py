@@ -1,27 +1,32 @@
-"""The servers' side of the loop process (app.live.loop_process): `LoopProcess` starts it and
-talks to it; `RemoteManager`, `RemoteSession` and `RemoteRecorder` offer the API of
-SessionManager, Session and the Recorder's reads (app.live.handles), so the servers do not know
-where the loop runs.
+"""The servers' side of the loop processes (app.live.loop_process): `LoopProcesses` starts them
+and `LoopProcess` talks to one; `RemoteManager`, `RemoteSession` and `RemoteRecorder` offer the
+API of SessionManager, Session and the Recorder's reads (app.live.handles), so the servers do
+not know where the loop runs.
 
-    loop = LoopProcess(LoopConfig(cap=4, model="bundled", db_path=path))   # LoopRefused
-    manager, recorder = RemoteManager(loop, cap=4, model="bundled"), loop.recorder
+    loops = LoopProcesses(LoopConfig(cap=4, model="bundled", db_path=path), count=2)  # LoopRefused
+    manager, recorder = RemoteManager(loops, cap=4, model="bundled"), loops.recorder
     session = manager.create("viewer")      # a round trip; ServerFull as in process
     session.set_mode("impedance")           # a round trip; SessionError as in process
-    session.snapshot()                      # no round trip: the latest the loop published
-    loop.shutdown()                         # sessions ended, recordings written, process gone
+    session.snapshot()                      # no round trip: the latest its loop published
+    loops.shutdown()                        # sessions ended, recordings written, processes gone
 
-A command waits for its reply (commands run one at a time, in order, microseconds each but a
-session's creation). Snapshots come unasked every PUBLISH_PERIOD and with each reply; the
-newest by `wall_time` is kept, so a state read after a command shows it.
+The sessions are shared out over the processes, a new one to the process with the most free
+places: each process has one GIL and one loop thread, so `count` of them step their sessions
+on up to `count` cores at once (why: docs/soak.md). A command waits for its reply (a process
+runs its commands one at a time, in order, microseconds each but a session's creation).
+Snapshots come unasked every PUBLISH_PERIOD and with each reply; the newest by `wall_time` is
+kept, so a state read after a command shows it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import multiprocessing
 import threading
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
+from pathlib import Path as FilePath
 from typing import Any
 
 import numpy as np
@@ -57,20 +62,20 @@ from app.live.manager import SessionNotFound, SessionRegistry
 from app.live.paths import path_center
 from app.live.snapshot import Snapshot
 from app.loop.trial import TRIAL_LOOPS
-from app.recording.recorder import RecordedTrials
+from app.recording.recorder import RecordedTrials, TrialIds
 from controller import LawParams, Path
 
 log = logging.getLogger(__name__)
 
 START_TIMEOUT = 120.0
-"""Wall time (s) the servers wait for the loop process to be up (imports, a real arm's
+"""Wall time (s) the servers wait for a loop process to be up (imports, a real arm's
 connection and its force bias, the recorder's writer process)."""
 SHUTDOWN_TIMEOUT = 30.0
-"""Wall time (s) the servers wait for the loop process to end its sessions and exit."""
+"""Wall time (s) the servers wait for a loop process to end its sessions and exit."""
 
 
 class LoopRefused(RuntimeError):
-    """The loop process could not start; the message says why, on one line."""
+    """A loop process could not start; the message says why, on one line."""
 
 
 class LoopGone(RuntimeError):
@@ -78,28 +83,41 @@ class LoopGone(RuntimeError):
 
 
 class LoopProcess:
-    """The loop process, started with `config`; raises LoopRefused if it cannot start."""
+    """One loop process, started with `config`, its trials numbered from `trial_ids`; the
+    constructor returns at once, `wait_started` waits until it is up (or raises LoopRefused)."""
 
-    def __init__(self, config: LoopConfig) -> None:
+    def __init__(self, config: LoopConfig, trial_ids: TrialIds) -> None:
+        self.cap = config.cap
         context = multiprocessing.get_context("spawn")  # a fresh interpreter: no servers' threads
         self._commands, child_commands = context.Pipe()
-        published, child_published = context.Pipe(duplex=False)
+        self._published, child_published = context.Pipe(duplex=False)
         self._process = context.Process(
-            target=loop_process.main, args=(config, child_commands, child_published),
+            target=loop_process.main,
+            args=(config, trial_ids, child_commands, child_published),
             name="pbsc-loop", daemon=True,
         )  # fmt: skip
         self._process.start()
+        self.pid = self._process.pid
+        """Its process id (for the operating system's tools)."""
         child_commands.close()  # so that the child's end of life closes our ends
         child_published.close()
         self._lock = threading.Lock()
         self._listeners: dict[str, RemoteSession] = {}
-        started = self._first(published)
-        self.recorder = RemoteRecorder(started, self._flush)
-        """The database the loop process records to, read here."""
-        self._listener = threading.Thread(
-            target=self._listen, args=(published,), name="loop-snapshots", daemon=True
+        self.db_path: FilePath | None = None
+        self.recording = (False, "the loop process is starting")
+        """(ok, message) of its recorder, as it last published them."""
+        self.on_recording: Callable[[], None] = lambda: None
+        """Called (listener thread) when `recording` may have changed."""
+
+    def wait_started(self) -> None:
+        """Wait for the process's first word; LoopRefused with its reason if it did not start."""
+        started = self._first(self._published)
+        self.db_path = started.db_path
+        self.recording = (started.recording, started.message)
+        listener = threading.Thread(
+            target=self._listen, args=(self._published,), name="loop-snapshots", daemon=True
         )
-        self._listener.start()
+        listener.start()
 
     def call(self, command: Command) -> Done:
         """Run `command` in the loop process; its refusal raised here, LoopGone if it ended."""
@@ -120,6 +138,11 @@ class LoopProcess:
     def unfollow(self, session_id: str) -> None:
         self._listeners.pop(session_id, None)
 
+    def flush(self, timeout: float) -> bool:
+        """Wait until everything its recorder queued so far is written; False on timeout."""
+        done: bool = self.call(Flush(timeout)).value
+        return done
+
     def shutdown(self) -> None:
         """End every session, release the arm and write every recorded sample; idempotent."""
         if self._process.is_alive():
@@ -133,10 +156,6 @@ class LoopProcess:
             self._process.kill()
             self._process.join(SHUTDOWN_TIMEOUT)
         self._commands.close()
-
-    def _flush(self, timeout: float) -> bool:
-        done: bool = self.call(Flush(timeout)).value
-        return done
 
     def _first(self, published: Connection) -> Started:
         """The loop process's first word: Started, or LoopRefused with its reason."""
@@ -164,11 +183,41 @@ class LoopProcess:
                     message: Published = published.recv()
                 except (EOFError, OSError):
                     return
-                self.recorder.ok, self.recorder.message = message.recording, message.message
+                recording = (message.recording, message.message)
+                if recording != self.recording:
+                    self.recording = recording
+                    self.on_recording()
                 for snapshot in message.snapshots:
                     session = self._listeners.get(snapshot.id)
                     if session is not None:
                         session.offer(snapshot)
+
+
+class LoopProcesses:
+    """The servers' `count` loop processes (1 <= count <= config.cap), `config.cap` sessions
+    shared out over them (their caps differ by one at most), their trials numbered in one
+    sequence, all recording to `config.db_path`; LoopRefused if one cannot start (the others
+    are then ended)."""
+
+    def __init__(self, config: LoopConfig, count: int = 1) -> None:
+        if not (isinstance(count, int) and 1 <= count <= config.cap):
+            raise ValueError(f"loop processes = {count!r} is out of range [1, {config.cap}]")
+        trial_ids = TrialIds()
+        caps = [config.cap // count + (i < config.cap % count) for i in range(count)]
+        self.loops = [LoopProcess(dataclasses.replace(config, cap=cap), trial_ids) for cap in caps]
+        try:
+            for loop in self.loops:
+                loop.wait_started()
+        except LoopRefused:
+            self.shutdown()
+            raise
+        self.recorder = RemoteRecorder(self.loops)
+        """The database the loop processes record to, read here."""
+
+    def shutdown(self) -> None:
+        """End every session, release the arm and write every recorded sample; idempotent."""
+        for loop in self.loops:
+            loop.shutdown()
 
 
 class RemoteSession:
@@ -183,7 +232,8 @@ class RemoteSession:
         self.center = created.center
         self.ee_home = created.ee_home
         self.closed = False
-        self._loop = loop
+        self.loop = loop
+        """The loop process it runs in."""
         self._manager = manager
         self._snapshot = snapshot
         self._offer_lock = threading.Lock()
@@ -251,7 +301,7 @@ class RemoteSession:
     def ended(self) -> None:
         """The session is gone from the loop process: no more snapshots, no more commands."""
         self.closed = True
-        self._loop.unfollow(self.id)
+        self.loop.unfollow(self.id)
         self._manager.forget(self)
 
     def offer(self, snapshot: Snapshot) -> None:
@@ -261,40 +311,51 @@ class RemoteSession:
                 self._snapshot = snapshot
 
     def _call(self, command: Command) -> Any:
-        done = self._loop.call(command)
+        done = self.loop.call(command)
         if done.snapshot is not None:
             self.offer(done.snapshot)
         return done.value
 
 
 class RemoteManager(SessionRegistry[RemoteSession]):
-    """The sessions of the loop process, with SessionManager's API (app.live.handles.Sessions):
+    """The sessions of the loop processes, with SessionManager's API (app.live.handles.Sessions):
     at most `cap` of them, simulated from the MJCF `model` (or one real arm)."""
 
-    def __init__(self, loop: LoopProcess, cap: int, model: str) -> None:
+    def __init__(self, loops: LoopProcesses, cap: int, model: str) -> None:
         super().__init__()
         self.cap = cap
         self.model = model
-        self._loop = loop
+        self._loops = loops.loops
+        self._creating = dict.fromkeys(self._loops, 0)
+        """Creations under way, per loop process (so that two at once go to different ones)."""
 
     def create(
         self, kind: str = "viewer", mode: str = "shared", params: LawParams | None = None
     ) -> RemoteSession:
-        """A new session with its loop running; ServerFull when `cap` sessions are live."""
-        done = self._loop.call(Create(kind, mode, params))
-        assert isinstance(done.value, Created) and done.snapshot is not None
-        session = RemoteSession(self._loop, done.value, done.snapshot, self)
+        """A new session with its loop running, in the loop process with the most free places;
+        ServerFull (that process's refusal) when `cap` sessions are live."""
         with self._lock:
-            self._sessions[session.id] = session
-        self._loop.follow(session)
+            loop = max(self._loops, key=self._free_places)
+            self._creating[loop] += 1
+        try:
+            done = loop.call(Create(kind, mode, params))
+            assert isinstance(done.value, Created) and done.snapshot is not None
+            session = RemoteSession(loop, done.value, done.snapshot, self)
+            with self._lock:
+                self._sessions[session.id] = session
+        finally:
+            with self._lock:
+                self._creating[loop] -= 1
+        loop.follow(session)
         return session
 
     def close_all(self) -> None:
         """End every session (their running trials 'stopped'); on shutdown."""
-        try:
-            self._loop.call(CloseAll())
-        except LoopGone:
-            pass
+        for loop in self._loops:
+            try:
+                loop.call(CloseAll())
+            except LoopGone:
+                pass
         for session in self.list():
             session.ended()
 
@@ -302,18 +363,33 @@ class RemoteManager(SessionRegistry[RemoteSession]):
         with self._lock:
             self._sessions.pop(session.id, None)
 
+    def _free_places(self, loop: LoopProcess) -> int:
+        """Sessions `loop` can still take (under the lock)."""
+        live = sum(session.loop is loop for session in self._sessions.values())
+        return loop.cap - live - self._creating[loop]
+
 
 class RemoteRecorder(RecordedTrials):
-    """The database the loop process's recorder writes, read here (app.recording's reads);
-    `ok` and `message` as the loop process last published them, `flush` run there."""
+    """The database the loop processes' recorders write, read here (app.recording's reads);
+    `ok` while every one records, `message` the first one's or the first failure's, as they
+    last published them; `flush` waits for each."""
 
-    def __init__(self, started: Started, flush: Callable[[float], bool]) -> None:
-        self.db_path = started.db_path
-        self.ok = started.recording
-        self.message = started.message
-        self._flush = flush
+    def __init__(self, loops: Sequence[LoopProcess]) -> None:
+        self.db_path = loops[0].db_path
+        self._loops = loops
+        self.ok, self.message = self._status()
+        for loop in loops:
+            loop.on_recording = self._refresh
 
     def flush(self, timeout: float = 5.0) -> bool:
-        """Wait until everything the loop process queued so far is written; False on
-        timeout."""
-        return self._flush(timeout)
+        """Wait until everything the loop processes queued so far is written; False on
+        timeout (of any)."""
+        return all([loop.flush(timeout) for loop in self._loops])
+
+    def _refresh(self) -> None:
+        self.ok, self.message = self._status()
+
+    def _status(self) -> tuple[bool, str]:
+        statuses = [loop.recording for loop in self._loops]
+        failing = [status for status in statuses if not status[0]]
+        return (failing or statuses)[0]

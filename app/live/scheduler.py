@@ -27,8 +27,16 @@ LOOP_PRIORITY = 10
 """Real-time priority (SCHED_FIFO, 1-99) of the loop thread where permitted (root here), as
 libfranka runs its control loop: the operating system runs it as soon as it wakes, ahead of the
 server's other threads, the recording writer and the browsers (docs/soak.md)."""
+HELPER_PRIORITY = 5
+"""Real-time priority (SCHED_FIFO) of a loop process's other threads, where permitted: the
+commands, the publisher, the recorder's feeder and listener. Below the loop thread's, so they
+never delay a step that is due; real-time all the same, because each holds the GIL the loop
+thread needs for a few microseconds at a time, and a holder that waits behind the servers' or
+the browsers' threads for a core keeps the loop waiting as long (a priority inversion:
+docs/soak.md, "Two loop processes")."""
 LOOP_NICE = -10
-"""Nice value of the loop thread where the real-time policy is not permitted but this is."""
+"""Nice value of the loop thread (and of the helpers) where the real-time policy is not
+permitted but this is."""
 
 
 class Periodic(Protocol):
@@ -100,7 +108,7 @@ class LoopScheduler:
             return True
 
     def _run(self) -> None:
-        _raise_priority()
+        raise_priority()
         clock = time.perf_counter
         dt = self.dt
         turn = 0
@@ -160,21 +168,22 @@ def tune_interpreter() -> None:
     gc.freeze()
 
 
-def _raise_priority() -> None:
-    """The calling thread (Linux: per thread) to SCHED_FIFO at LOOP_PRIORITY, not inherited by
-    processes or threads it would start; where that is not permitted, to nice LOOP_NICE; where
-    neither is (an unprivileged user), left as it is.
+def raise_priority(thread_id: int = 0, priority: int = LOOP_PRIORITY) -> None:
+    """The thread `thread_id` (a native id; 0: the calling thread) to SCHED_FIFO at `priority`,
+    not inherited by processes or threads it would start; where that is not permitted, to nice
+    LOOP_NICE; where neither is (an unprivileged user), left as it is.
 
-    A real-time thread that never slept would keep a core; this one sleeps between periods,
-    and the kernel caps real-time threads at 95 % of each core (sched_rt_runtime_us) anyway."""
+    A real-time thread that never slept would keep a core; these sleep between periods or wait
+    for work, and the kernel caps real-time threads at 95 % of each core (sched_rt_runtime_us)
+    anyway."""
     try:
         os.sched_setscheduler(
-            0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(LOOP_PRIORITY)
+            thread_id, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority)
         )
         return
     except (AttributeError, OSError):
         pass
     try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), LOOP_NICE)
+        os.setpriority(os.PRIO_PROCESS, thread_id or threading.get_native_id(), LOOP_NICE)
     except (AttributeError, OSError):
         pass

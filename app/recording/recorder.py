@@ -19,6 +19,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import queue
 import sqlite3
@@ -140,19 +141,46 @@ class RecordedTrials:
             raise RecordingUnavailable(f"cannot read {self.db_path}: {error.reason}") from error
 
 
+class TrialIds:
+    """The trial ids to hand out: one sequence for every recorder of a database, in whatever
+    process. `pbsc demo` runs its sessions in several loop processes (app.live.remote), each
+    with its recorder and writer process; their trials take ids from this one counter (shared
+    memory, passed to each process at its start), so ids stay unique and in order of start."""
+
+    def __init__(self) -> None:
+        self._next = multiprocessing.get_context("spawn").Value("q", 1)
+
+    def start_at_least(self, first: int) -> None:
+        """No id below `first` is handed out from now on (a database's next free id)."""
+        with self._next.get_lock():
+            self._next.value = max(self._next.value, first)
+
+    def take(self) -> int:
+        """The next id."""
+        with self._next.get_lock():
+            trial_id: int = self._next.value
+            self._next.value = trial_id + 1
+        return trial_id
+
+
 class Recorder(RecordedTrials):
-    """The one writer of the database at `db_path` (None: recording off from the start).
+    """A writer of the database at `db_path` (None: recording off from the start): the one,
+    or one of the loop processes' recorders, which share `trial_ids` (default: ids of its own).
 
     `max_bytes` caps the database's size: past it, writes fail as on a full disk (a quota)."""
 
-    def __init__(self, db_path: str | FilePath | None, max_bytes: int | None = None) -> None:
+    def __init__(
+        self,
+        db_path: str | FilePath | None,
+        max_bytes: int | None = None,
+        trial_ids: TrialIds | None = None,
+    ) -> None:
         if max_bytes is not None and not (isinstance(max_bytes, int) and max_bytes > 0):
             raise ValueError(f"max_bytes = {max_bytes!r} must be a positive integer (bytes)")
         self.db_path = None if db_path is None else FilePath(db_path)
         self.ok = False
         self.message = "recording is off (no database)"
-        self._id_lock = threading.Lock()
-        self._next_id = 1
+        self.trial_ids = trial_ids or TrialIds()
         if self.db_path is not None:
             try:
                 self._open(self.db_path)
@@ -201,9 +229,7 @@ class Recorder(RecordedTrials):
         path: dict[str, Any],
     ) -> int:
         """Allocate a trial id and queue its 'running' row (no waiting on the disk)."""
-        with self._id_lock:
-            trial_id = self._next_id
-            self._next_id += 1
+        trial_id = self.trial_ids.take()
         row = TrialRow(
             trial_id, session_id, volunteer_id, hand, mode, time.time(), None, "running",
             json.dumps(params), json.dumps(path), None,
@@ -275,7 +301,7 @@ class Recorder(RecordedTrials):
                 )
             _mark_interrupted(db)
             (last,) = db.execute(LAST_TRIAL_ID).fetchone()
-        self._next_id = last + 1
+        self.trial_ids.start_at_least(last + 1)
         self._apply(Status(True, f"recording to {db_path}"))
 
     # Recorder threads: to and from the writer process -----------------------------------------

@@ -1,4 +1,4 @@
-"""The recorder's writer process: the one connection that writes the database.
+"""The recorder's writer process: the connection through which a `Recorder` writes the database.
 
     python -m app.recording.writer ITEMS_FD REPLIES_FD DB_PATH|"" MAX_BYTES|""
 
@@ -6,7 +6,10 @@
 and it runs until it reads `Close`, or until the pipe of items closes because the server is gone:
 it then writes what it received and ends. It runs in a session of its own, so a signal to the
 server's process group does not end it before that. Writing here rather than in the server keeps
-the binding of rows for SQLite off the GIL the 1 kHz loops need (docs/recording.md).
+the binding of rows for SQLite off the GIL the 1 kHz loops need (docs/recording.md). Several
+writers may share one database (one per loop process of `pbsc demo`, and the participants'
+writes): each transaction takes the write lock at its start (BEGIN IMMEDIATE), waiting for
+another's commit up to sqlite3's busy timeout.
 """
 
 from __future__ import annotations
@@ -87,7 +90,7 @@ class Writer:
                     answers.append(messages.Answer(token, None))
         if self.db is not None:
             try:
-                self.db.execute("BEGIN")
+                self.db.execute("BEGIN IMMEDIATE")
                 for sql, params in statements:
                     self.db.executemany(sql, params)
                 self.db.execute("COMMIT")

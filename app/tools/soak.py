@@ -3,7 +3,7 @@ the loops' timing and every recorded sample.
 
     pbsc soak                                    # 4 sessions for 10 minutes
     pbsc soak --sessions 2 --minutes 0.5 --json  # a short run; the report as JSON
-    pbsc soak --viser-tab                        # one of the sessions is a real Viser tab
+    pbsc soak --viser-tabs 4                     # every session a real Viser tab (Chromium)
 
 It starts `pbsc demo` in a subprocess on free 127.0.0.1 ports, with its database in a fresh
 folder, and creates the sessions over REST with the autopilot on; once all exist, each is reset
@@ -13,7 +13,7 @@ throughout, as the study's screen would. At the end the running trials are stopp
 is stopped (SIGTERM: every sample is written) and the database is read.
 
 Per session it reports, over the run, the real-time factor (steps run x dt / wall time; target
->= 0.99), the step lateness (p50, p99, peak in ms; p99 target < 5 ms), overruns and dropped
+>= 0.99), the step lateness (p50, p99, peak in ms; p99 target < 0.5 ms), overruns and dropped
 steps, the trials ended, and the feedback stream's rate and longest gap; then, on every recorded
 sample: |v_s| <= v_max (its trial's parameter, m/s), every joint within the model's limits
 (rad), no NaN or infinity. Exit status 0 when every target and invariant holds, 1 otherwise, 2
@@ -51,8 +51,8 @@ from controller.params import MODES
 
 RTF_TARGET = 0.99
 """Smallest acceptable real-time factor of a session over the run."""
-LATE_P99_TARGET_MS = 5.0
-"""p99 step lateness (ms) a session must stay under."""
+LATE_P99_TARGET_MS = 0.5
+"""p99 step lateness (ms) a session must stay under (the loop processes' target; docs/soak.md)."""
 V_TOL = 1e-9
 """Tolerance (m/s) on |v_s| <= v_max: rounding of the law's saturation."""
 Q_TOL = 1e-9
@@ -62,7 +62,7 @@ POLL_PERIOD = 0.5
 TRIAL_TIMEOUT = 120.0
 """Wall time (s) after which a trial that has not ended by itself is stopped (and counted)."""
 START_TIMEOUT = 60.0
-"""Wall time (s) allowed for the server, and the Viser tab's session, to come up."""
+"""Wall time (s) allowed for the server, and the Viser tabs' sessions, to come up."""
 STOP_TIMEOUT = 30.0
 """Wall time (s) allowed for the server to write everything and exit after SIGTERM."""
 
@@ -251,38 +251,44 @@ async def _consume_feedback(url: str, run: SessionRun) -> None:
                 last = now
 
 
-async def _open_viser_tab(viser_url: str, client: Client):
-    """A Chromium tab on the Viser server (software WebGL); (browser handle, its session id)."""
+async def _open_viser_tabs(viser_url: str, client: Client, tabs: int):
+    """`tabs` Chromium tabs on the Viser server (software WebGL), each with its session;
+    (browser handle, their session ids)."""
     from playwright.async_api import async_playwright
 
     playwright = await async_playwright().start()
     browser = await playwright.chromium.launch(
         executable_path="/usr/bin/chromium",
         args=["--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
-              "--enable-unsafe-swiftshader", "--no-first-run"],
+              "--enable-unsafe-swiftshader", "--no-first-run",
+              # every tab draws as a visible one would, none throttled as in the background
+              "--disable-renderer-backgrounding", "--disable-background-timer-throttling",
+              "--disable-backgrounding-occluded-windows"],
     )  # fmt: skip
-    page = await browser.new_page(viewport={"width": 1280, "height": 800})
-    await page.goto(viser_url)
+    for _ in range(tabs):
+        page = await browser.new_page(viewport={"width": 1280, "height": 800})
+        await page.goto(viser_url)
     deadline = time.monotonic() + START_TIMEOUT
     while time.monotonic() < deadline:
         viewers = [s for s in await client.acall("GET", "/api/sessions") if s["kind"] == "viewer"]
-        if viewers:
-            return (playwright, browser), viewers[0]["id"]
+        if len(viewers) == tabs:
+            return (playwright, browser), [viewer["id"] for viewer in viewers]
         await asyncio.sleep(0.5)
     await browser.close()
     await playwright.stop()
-    raise SoakError(f"the Viser tab at {viser_url} got no session")
+    raise SoakError(f"{tabs} Viser tabs at {viser_url} got {len(viewers)} sessions")
 
 
 async def _soak(
-    client: Client, viser_url: str, sessions: int, seconds: float, viser_tab: bool
+    client: Client, viser_url: str, sessions: int, seconds: float, viser_tabs: int
 ) -> tuple[list[SessionRun], float]:
-    """Create the sessions, drive them for `seconds`, stop their trials; (runs, wall s)."""
+    """Create the sessions (the first `viser_tabs` Viser tabs), drive them for `seconds`, stop
+    their trials; (runs, wall s)."""
     runs: list[SessionRun] = []
     browser = None
-    if viser_tab:
-        browser, tab_id = await _open_viser_tab(viser_url, client)
-        runs.append(SessionRun(tab_id, "viewer", 0))
+    if viser_tabs:
+        browser, tab_ids = await _open_viser_tabs(viser_url, client, viser_tabs)
+        runs += [SessionRun(tab_id, "viewer", i % len(MODES)) for i, tab_id in enumerate(tab_ids)]
     for i in range(len(runs), sessions):
         state = await client.acall("POST", "/api/sessions", {"autopilot": True})
         runs.append(SessionRun(state["id"], "headless", i % len(MODES)))
@@ -334,14 +340,14 @@ async def _soak(
 
 
 def _cpu_ticks(pid: int) -> float:
-    """User + system CPU time (s) used so far by process `pid` and its live children (the
-    server's recording writer)."""
-    children = (
+    """User + system CPU time (s) used so far by process `pid` and its live descendants (the
+    server's loop processes and their recording writers)."""
+    children = [
         int(child)
         for task in Path(f"/proc/{pid}/task").iterdir()
         for child in (task / "children").read_text().split()
-    )
-    return sum(_own_cpu_seconds(p) for p in (pid, *children))
+    ]
+    return _own_cpu_seconds(pid) + sum(_cpu_ticks(child) for child in children)
 
 
 def _own_cpu_seconds(pid: int) -> float:
@@ -432,7 +438,7 @@ def _machine_idle() -> float:
 
 
 def soak(
-    sessions: int, seconds: float, model: str, data: Path, viser_tab: bool = False
+    sessions: int, seconds: float, model: str, data: Path, viser_tabs: int = 0
 ) -> dict[str, Any]:
     """Run the soak (server in a subprocess, database under `data`) and return the report."""
     from robot.kinematics import Kinematics
@@ -443,7 +449,7 @@ def soak(
     load_start = os.getloadavg()
     idle_start, cpu_start, wall_start = _machine_idle(), _cpu_ticks(process.pid), time.time()
     try:
-        runs, wall = asyncio.run(_soak(Client(base), viser_url, sessions, seconds, viser_tab))
+        runs, wall = asyncio.run(_soak(Client(base), viser_url, sessions, seconds, viser_tabs))
         server_cpu = (_cpu_ticks(process.pid) - cpu_start) / (time.time() - wall_start)
     except SoakError as error:
         try:  # a killed server's sockets close a moment before it can be reaped
@@ -480,8 +486,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, default=10.0, help="length of the run (min)")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument(
-        "--viser-tab", action="store_true",
-        help="make one session a real Viser tab in Chromium (costs a core in software WebGL)",
+        "--viser-tabs", type=int, default=0, metavar="N",
+        help="make N of the sessions real Viser tabs in Chromium (software WebGL: each costs "
+        "most of a core)",
     )  # fmt: skip
     parser.add_argument(
         "--model", default="bundled", help='FR3 model: "bundled", "menagerie" or an MJCF path'
@@ -496,6 +503,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if not 1 <= args.sessions <= 16:
         print(f"pbsc soak: --sessions = {args.sessions} is out of range [1, 16]", file=sys.stderr)
+        return 2
+    if not 0 <= args.viser_tabs <= args.sessions:
+        print(
+            f"pbsc soak: --viser-tabs = {args.viser_tabs} is out of range [0, {args.sessions}] "
+            "(the sessions)", file=sys.stderr,
+        )  # fmt: skip
         return 2
     if not (math.isfinite(args.minutes) and 0.0 < args.minutes <= 24 * 60):
         print(f"pbsc soak: --minutes = {args.minutes} is out of range (0, 1440]", file=sys.stderr)
@@ -512,7 +525,7 @@ def run(args: argparse.Namespace) -> int:
                 )
                 return 2
         try:
-            report = soak(args.sessions, 60.0 * args.minutes, args.model, data, args.viser_tab)
+            report = soak(args.sessions, 60.0 * args.minutes, args.model, data, args.viser_tabs)
         except SoakError as error:
             print(f"soak failed: {error}", file=sys.stderr)
             return 1
