@@ -122,6 +122,8 @@ def test_short_soak_reports_every_session_and_checks_its_samples(tmp_path):
     report = json.loads(result.stdout)
     assert result.returncode == (0 if report["ok"] else 1), result.stderr
     assert report["seconds"] >= 24 and len(report["sessions"]) == 2
+    assert report["loop_processes"] == 2  # pbsc demo's default: one per session
+    assert report["viser_tabs"] == 0
     assert (tmp_path / "pbsc.sqlite3").exists()
     # The machine was at least as busy as the server on it.
     assert 0.0 < report["server_cpu"] <= (os.cpu_count() or 1) * report["machine_busy"] * 1.05

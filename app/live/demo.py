@@ -11,17 +11,15 @@ page require an access token (`--token`, or one generated and printed), given as
 
 Every browser tab on the Viser server gets its own session (robot, 1 kHz loop, trial). The
 sessions and their loop run in processes of their own (app.live.loop_process; by default one
-per core, at most one per session: `--loop-processes`), which share no interpreter with the
-servers here. Trials go to DATA/pbsc.sqlite3. Ctrl-C (SIGINT) or SIGTERM
-stops it: sessions end (running trials 'stopped') and every recorded sample is written before
-exit.
+per session: `--loop-processes`), which share no interpreter with the servers here. Trials go
+to DATA/pbsc.sqlite3. Ctrl-C (SIGINT) or SIGTERM stops it: sessions end (running trials
+'stopped') and every recorded sample is written before exit.
 """
 
 from __future__ import annotations
 
 import argparse
 import ipaddress
-import os
 import secrets
 import signal
 import sys
@@ -57,8 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--loop-processes", type=int, metavar="N",
-        help="processes the sessions' 1 kHz loops run in (default: one per core, at most one "
-        "per session; 1 with --robot franka)",
+        help="processes the sessions' 1 kHz loops run in, the sessions shared out over them "
+        "(default: one per session, --max-sessions; 1 with --robot franka)",
     )  # fmt: skip
     parser.add_argument(
         "--robot", choices=("sim", "franka"), default="sim",
@@ -147,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
         args.max_sessions = 1
     processes = args.loop_processes
     if processes is None:
-        processes = min(len(os.sched_getaffinity(0)), args.max_sessions)
+        processes = args.max_sessions
     elif not 1 <= processes <= args.max_sessions:
         return _refuse(
             f"--loop-processes = {processes} is out of range [1, {args.max_sessions}] "

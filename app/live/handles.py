@@ -1,5 +1,5 @@
 """What the servers (REST, the feedback socket, the viewer, the study) use of the live sessions,
-wherever their loop runs: in this process (`Session`, `SessionManager`) or in the loop process
+wherever their loop runs: in this process (`Session`, `SessionManager`) or in a loop process
 (`RemoteSession`, `RemoteManager`, app.live.remote). The methods are Session's and
 SessionManager's, documented there."""
 

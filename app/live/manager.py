@@ -48,7 +48,7 @@ S = TypeVar("S", bound=Closable)
 
 
 class SessionRegistry(Generic[S]):
-    """The live sessions by id, of this process's manager or of the loop process's proxy
+    """The live sessions by id, of this process's manager or of the loop processes' proxy
     (app.live.remote.RemoteManager)."""
 
     def __init__(self) -> None:
@@ -78,7 +78,7 @@ class SessionManager(SessionRegistry[Session]):
     sent home at its start and stopped at its end.
 
     The loop's `watchdog` stops every session's robot when a step raises, and when the loop
-    stalls more than `stall_bound` s between two steps (default: never; the loop process sets
+    stalls more than `stall_bound` s between two steps (default: never; a loop process sets
     WATCHDOG_STALL, app.live.watchdog)."""
 
     def __init__(

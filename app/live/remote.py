@@ -11,8 +11,9 @@ not know where the loop runs.
     loops.shutdown()                        # sessions ended, recordings written, processes gone
 
 The sessions are shared out over the processes, a new one to the process with the most free
-places: each process has one GIL and one loop thread, so `count` of them step their sessions
-on up to `count` cores at once (why: docs/soak.md). A command waits for its reply (a process
+places. Each process has one GIL and one loop thread, which steps its sessions one after the
+other; the processes step at once, on as many cores as there are (why `pbsc demo` gives each
+session its own by default: docs/live.md). A command waits for its reply (a process
 runs its commands one at a time, in order, microseconds each but a session's creation).
 Snapshots come unasked every PUBLISH_PERIOD and with each reply; the newest by `wall_time` is
 kept, so a state read after a command shows it.

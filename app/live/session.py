@@ -2,7 +2,7 @@
 
 The API the viewer (app.live.viewer) and the REST server (app.live.api) use; it is kept stable
 (app.live.handles.SessionHandle). Sessions are made by a `SessionManager` (app.live.manager);
-under `pbsc demo` in the loop process (app.live.loop_process), where the servers reach them
+under `pbsc demo` in a loop process (app.live.loop_process), where the servers reach them
 through `RemoteSession` (app.live.remote).
 
     session.id: str; session.kind: "viewer" | "headless"; session.path: Path (the study's circle

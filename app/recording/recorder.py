@@ -94,7 +94,7 @@ def metrics_of(rows: np.ndarray, path: Path) -> dict[str, Any] | None:
 
 class RecordedTrials:
     """The read side of the database at `db_path`: what the servers read back, whether the
-    writing happens in this process's `Recorder` or in the loop process's
+    writing happens in this process's `Recorder` or in the loop processes'
     (app.live.remote.RemoteRecorder). `ok` and `message` say whether trials are recorded and
     where to, or why not; reads raise RecordingUnavailable while not `ok`."""
 

@@ -171,14 +171,18 @@ class Client:
         return await asyncio.to_thread(self.call, method, path, body)
 
 
-def _start_server(data: Path, sessions: int, model: str) -> tuple[subprocess.Popen, str, str]:
+def _start_server(
+    data: Path, sessions: int, model: str, loop_processes: int | None = None
+) -> tuple[subprocess.Popen, str, str]:
     """`pbsc demo` (with Viser) in a subprocess on free ports, output to data/server.log;
     (process, REST base URL, Viser URL) once REST answers."""
     api, viser = _free_port(), _free_port()
+    processes = [] if loop_processes is None else ["--loop-processes", str(loop_processes)]
     with open(data / "server.log", "w") as log:
         process = subprocess.Popen(
             [sys.executable, "-m", "app.cli", "demo", "--api-port", str(api), "--viser-port",
-             str(viser), "--data", str(data), "--max-sessions", str(sessions), "--model", model],
+             str(viser), "--data", str(data), "--max-sessions", str(sessions), "--model", model,
+             *processes],
             stdout=log, stderr=subprocess.STDOUT, text=True,
         )  # fmt: skip
     client = Client(f"http://127.0.0.1:{api}")
@@ -339,15 +343,25 @@ async def _soak(
 # The report -----------------------------------------------------------------------------------
 
 
-def _cpu_ticks(pid: int) -> float:
-    """User + system CPU time (s) used so far by process `pid` and its live descendants (the
-    server's loop processes and their recording writers)."""
-    children = [
+def _children(pid: int) -> list[int]:
+    """The live child processes of `pid`."""
+    return [
         int(child)
         for task in Path(f"/proc/{pid}/task").iterdir()
         for child in (task / "children").read_text().split()
     ]
-    return _own_cpu_seconds(pid) + sum(_cpu_ticks(child) for child in children)
+
+
+def _is_loop_process(pid: int) -> bool:
+    """Whether `pid` is a loop process (spawned by multiprocessing; the server's other child is
+    multiprocessing's resource tracker)."""
+    return b"multiprocessing.spawn" in Path(f"/proc/{pid}/cmdline").read_bytes()
+
+
+def _cpu_ticks(pid: int) -> float:
+    """User + system CPU time (s) used so far by process `pid` and its live descendants (the
+    server's loop processes and their recording writers)."""
+    return _own_cpu_seconds(pid) + sum(_cpu_ticks(child) for child in _children(pid))
 
 
 def _own_cpu_seconds(pid: int) -> float:
@@ -364,8 +378,12 @@ def session_report(run: SessionRun, check: SampleCheck, wall: float) -> dict[str
     failures = []
     if rtf < RTF_TARGET:
         failures.append(f"rtf {rtf:.3f} < {RTF_TARGET}")
-    if end["late_p99_ms"] >= LATE_P99_TARGET_MS:
-        failures.append(f"p99 step lateness {end['late_p99_ms']:.1f} ms >= {LATE_P99_TARGET_MS}")
+    # late_p99_ms is the upper edge of its 0.1 ms histogram bin, so the p99 itself lies below
+    # it: 0.5 says p99 in [0.4, 0.5) ms, under a 0.5 ms target; 0.6 says it may not be.
+    if end["late_p99_ms"] > LATE_P99_TARGET_MS + 1e-9:
+        failures.append(
+            f"p99 step lateness up to {end['late_p99_ms']:.1f} ms, not < {LATE_P99_TARGET_MS} ms"
+        )
     if check.samples == 0:
         failures.append("no recorded sample to check")
     if check.v_s_over:
@@ -404,7 +422,8 @@ def format_table(report: dict[str, Any]) -> str:
         f"{'qmargin':>8}{'nonfin':>7}  ok"
     )
     lines = [
-        f"soak: {len(report['sessions'])} sessions, {report['seconds']:.0f} s; load average "
+        f"soak: {len(report['sessions'])} sessions ({report['viser_tabs']} Viser tabs) in "
+        f"{report['loop_processes']} loop processes, {report['seconds']:.0f} s; load average "
         f"{report['load_start'][0]:.2f} -> {report['load_end'][0]:.2f} (1 min); server CPU "
         f"{report['server_cpu']:.2f} cores, machine busy {100 * report['machine_busy']:.0f}%",
         header,
@@ -419,7 +438,8 @@ def format_table(report: dict[str, Any]) -> str:
             f"  {'yes' if s['ok'] else 'NO'}"
         )
     lines.append(
-        f"targets: rtf >= {RTF_TARGET:g}, p99 < {LATE_P99_TARGET_MS:g} ms; "
+        f"targets: rtf >= {RTF_TARGET:g}, p99 < {LATE_P99_TARGET_MS:g} ms (p99ms: its bin's "
+        "upper edge); "
         "invariants: |v_s| <= v_max, q in limits, finite"
     )
     lines += [f"FAIL {failure}" for failure in report["failures"]]
@@ -438,14 +458,21 @@ def _machine_idle() -> float:
 
 
 def soak(
-    sessions: int, seconds: float, model: str, data: Path, viser_tabs: int = 0
+    sessions: int,
+    seconds: float,
+    model: str,
+    data: Path,
+    viser_tabs: int = 0,
+    loop_processes: int | None = None,
 ) -> dict[str, Any]:
-    """Run the soak (server in a subprocess, database under `data`) and return the report."""
+    """Run the soak (server in a subprocess, database under `data`; its loop processes
+    `pbsc demo`'s default unless given) and return the report."""
     from robot.kinematics import Kinematics
     from robot.model import resolve_model
 
     kinematics = Kinematics(resolve_model(model))
-    process, base, viser_url = _start_server(data, sessions, model)
+    process, base, viser_url = _start_server(data, sessions, model, loop_processes)
+    loops = sum(_is_loop_process(child) for child in _children(process.pid))
     load_start = os.getloadavg()
     idle_start, cpu_start, wall_start = _machine_idle(), _cpu_ticks(process.pid), time.time()
     try:
@@ -471,6 +498,8 @@ def soak(
     return {
         "sessions": rows,
         "seconds": wall,
+        "loop_processes": loops,
+        "viser_tabs": viser_tabs,
         "load_start": list(load_start),
         "load_end": list(os.getloadavg()),
         "server_cpu": server_cpu,
@@ -489,6 +518,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--viser-tabs", type=int, default=0, metavar="N",
         help="make N of the sessions real Viser tabs in Chromium (software WebGL: each costs "
         "most of a core)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--loop-processes", type=int, metavar="N",
+        help="the server's loop processes (default: pbsc demo's, one per session)",
     )  # fmt: skip
     parser.add_argument(
         "--model", default="bundled", help='FR3 model: "bundled", "menagerie" or an MJCF path'
@@ -525,7 +558,10 @@ def run(args: argparse.Namespace) -> int:
                 )
                 return 2
         try:
-            report = soak(args.sessions, 60.0 * args.minutes, args.model, data, args.viser_tabs)
+            report = soak(
+                args.sessions, 60.0 * args.minutes, args.model, data, args.viser_tabs,
+                args.loop_processes,
+            )  # fmt: skip
         except SoakError as error:
             print(f"soak failed: {error}", file=sys.stderr)
             return 1
