@@ -378,9 +378,9 @@ class RemoteRecorder(RecordedTrials):
     def __init__(self, loops: Sequence[LoopProcess]) -> None:
         self.db_path = loops[0].db_path
         self._loops = loops
-        self.ok, self.message = self._status()
         for loop in loops:
             loop.on_recording = self._refresh
+        self.ok, self.message = self._status()
 
     def flush(self, timeout: float = 5.0) -> bool:
         """Wait until everything the loop processes queued so far is written; False on
