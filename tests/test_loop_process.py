@@ -26,6 +26,7 @@ from app.live.session import InvalidInput, Session, SessionError
 from app.live.watchdog import WATCHDOG_STALL
 from app.recording.recorder import WRITER_NICE, Recorder
 from controller import ParameterError
+from controller.params import DT
 
 
 def wait_for(condition, timeout=10.0):
@@ -130,6 +131,10 @@ def test_a_loop_process_runs_its_threads_real_time_the_loop_first_and_its_writer
     assert sorted(real_time, reverse=True)[:5] == [LOOP_PRIORITY] + 4 * [HELPER_PRIORITY]
     assert os.sched_getscheduler(writer) == os.SCHED_OTHER
     assert os.getpriority(os.PRIO_PROCESS, writer) == WRITER_NICE
+
+
+def test_the_loop_processes_step_in_turn_over_the_period(loops):
+    assert [loop.phase for loop in loops.loops] == [0.0, 0.5 * DT]
 
 
 def test_the_number_of_loop_processes_is_checked():

@@ -176,8 +176,8 @@ def test_the_session_stepped_first_turns_with_every_period(recorder):
         tick = session.tick
 
         def spied(late):
-            if recording.is_set():  # (deadline, session), in the loop thread's order
-                calls.append((time.perf_counter() - late, session.id))
+            if recording.is_set():  # in the loop thread's order
+                calls.append(session.id)
             tick(late)
 
         return spied
@@ -188,18 +188,47 @@ def test_the_session_stepped_first_turns_with_every_period(recorder):
     time.sleep(0.2)
     recording.clear()
     manager.close_all()
-    periods = []  # the sessions stepped in each period, in order: a new deadline starts one
-    for k, (deadline, session_id) in enumerate(calls):
-        if k == 0 or deadline - calls[k - 1][0] > DT / 2:
-            periods.append([])
-        periods[-1].append(session_id)
-    orders = periods[1:-1]
-    assert len(orders) > 50
+    # Each period steps all three once: the calls, cut into threes where the periods start (the
+    # recording began somewhere in one), are rotations of the sessions' order, the first
+    # advancing by one each period. (Until 2026-12-17 a catch-up burst went on with the members
+    # it began with, so a session created during one joined up to MAX_BURST periods late.)
     ids = [s.id for s in sessions]
     rotations = [ids[k:] + ids[:k] for k in range(3)]
-    assert all(order in rotations for order in orders), orders[:5]
+
+    def periods(start):
+        return [calls[k : k + 3] for k in range(start, len(calls) - 2, 3)]
+
+    cuts = [periods(start) for start in range(3)]
+    orders = next((chunks for chunks in cuts if all(c in rotations for c in chunks)), None)
+    assert orders is not None and len(orders) > 50, calls[:12]
     firsts = [ids.index(order[0]) for order in orders]
     assert all((b - a) % 3 == 1 for a, b in zip(firsts, firsts[1:], strict=False)), firsts
+
+
+@pytest.mark.parametrize("phase", [0.0, 0.25 * DT, 0.75 * DT])
+def test_the_periods_start_at_the_phase_of_the_monotonic_clock(recorder, phase):
+    """What staggers the loop processes: every deadline is `phase` past a whole period of
+    time.perf_counter (CLOCK_MONOTONIC, one clock for every process)."""
+    manager = SessionManager(1, recorder, phase=phase)
+    session = manager.create("headless")
+    deadlines = []
+    tick = session.tick
+
+    def spied(late):
+        deadlines.append(time.perf_counter() - late)  # microseconds after the deadline
+        tick(late)
+
+    session.tick = spied  # type: ignore[method-assign]
+    time.sleep(0.2)
+    manager.close_all()
+    offsets = np.array([(d - phase) % DT for d in deadlines[10:]])
+    offsets = np.minimum(offsets, DT - offsets)  # distance to the nearest phase point
+    assert len(offsets) > 100 and np.median(offsets) < 2e-5, np.median(offsets)
+
+
+def test_a_phase_outside_the_period_is_refused(recorder):
+    with pytest.raises(ValueError, match=r"phase = 0.001 s is out of range \[0, 0.001\)"):
+        SessionManager(1, recorder, phase=DT)
 
 
 def test_the_loop_thread_ends_with_the_last_session_and_starts_with_the_next(manager):

@@ -71,6 +71,8 @@ class LoopConfig:
     """The FCI address of a real FR3 (None: a simulated robot per session)."""
     franka_params: FilePath | None = None
     """JSON of robot.params.FrankaParams fields for the real arm (None: the defaults)."""
+    phase: float = 0.0
+    """Where in each 1 ms period of the machine's monotonic clock its loop steps (s)."""
 
 
 class Terminated(BaseException):
@@ -119,7 +121,9 @@ def main(
         if franka.params.enforce_realtime:
             stall_bound = WATCHDOG_STALL
     recorder = Recorder(config.db_path, trial_ids=trial_ids)
-    manager = SessionManager(config.cap, recorder, config.model, arm, stall_bound=stall_bound)
+    manager = SessionManager(
+        config.cap, recorder, config.model, arm, stall_bound=stall_bound, phase=config.phase
+    )
     published.send(Started(recorder.db_path, recorder.ok, recorder.message))
     publisher = threading.Thread(
         target=_publish, args=(manager, published), name="loop-publisher", daemon=True

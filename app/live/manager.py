@@ -79,7 +79,8 @@ class SessionManager(SessionRegistry[Session]):
 
     The loop's `watchdog` stops every session's robot when a step raises, and when the loop
     stalls more than `stall_bound` s between two steps (default: never; a loop process sets
-    WATCHDOG_STALL, app.live.watchdog)."""
+    WATCHDOG_STALL, app.live.watchdog). Its periods start `phase` s into each period of the
+    monotonic clock (app.live.scheduler.LoopScheduler)."""
 
     def __init__(
         self,
@@ -88,6 +89,7 @@ class SessionManager(SessionRegistry[Session]):
         model: str = "bundled",
         arm: Arm | None = None,
         stall_bound: float = math.inf,
+        phase: float = 0.0,
     ) -> None:
         if not (isinstance(cap, int) and 1 <= cap <= 64):
             raise ParameterError(f"session cap = {cap!r} is out of range [1, 64]")
@@ -100,7 +102,7 @@ class SessionManager(SessionRegistry[Session]):
         self.model = model
         self._reserved = 0
         self.watchdog = Watchdog(self.list)
-        self._scheduler = LoopScheduler(DT, self.watchdog.trip, stall_bound)
+        self._scheduler = LoopScheduler(DT, self.watchdog.trip, stall_bound, phase)
 
     def create(
         self, kind: str = "viewer", mode: str = "shared", params: LawParams | None = None

@@ -65,6 +65,7 @@ from app.live.snapshot import Snapshot
 from app.loop.trial import TRIAL_LOOPS
 from app.recording.recorder import RecordedTrials, TrialIds
 from controller import LawParams, Path
+from controller.params import DT
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +90,7 @@ class LoopProcess:
 
     def __init__(self, config: LoopConfig, trial_ids: TrialIds) -> None:
         self.cap = config.cap
+        self.phase = config.phase
         context = multiprocessing.get_context("spawn")  # a fresh interpreter: no servers' threads
         self._commands, child_commands = context.Pipe()
         self._published, child_published = context.Pipe(duplex=False)
@@ -198,14 +200,19 @@ class LoopProcesses:
     """The servers' `count` loop processes (1 <= count <= config.cap), `config.cap` sessions
     shared out over them (their caps differ by one at most), their trials numbered in one
     sequence, all recording to `config.db_path`; LoopRefused if one cannot start (the others
-    are then ended)."""
+    are then ended). Their loops' periods are staggered, process i stepping i/count of a period
+    after process 0, so that on fewer cores than processes they take turns instead of waking
+    together and waiting for each other (docs/soak.md)."""
 
     def __init__(self, config: LoopConfig, count: int = 1) -> None:
         if not (isinstance(count, int) and 1 <= count <= config.cap):
             raise ValueError(f"loop processes = {count!r} is out of range [1, {config.cap}]")
         trial_ids = TrialIds()
         caps = [config.cap // count + (i < config.cap % count) for i in range(count)]
-        self.loops = [LoopProcess(dataclasses.replace(config, cap=cap), trial_ids) for cap in caps]
+        self.loops = [
+            LoopProcess(dataclasses.replace(config, cap=cap, phase=i * DT / count), trial_ids)
+            for i, cap in enumerate(caps)
+        ]
         try:
             for loop in self.loops:
                 loop.wait_started()

@@ -71,14 +71,22 @@ class LoopScheduler:
         dt: float,
         on_fault: Callable[[str], None] | None = None,
         stall_bound: float = math.inf,
+        phase: float = 0.0,
     ) -> None:
-        """`on_fault` (a watchdog's trip, app.live.watchdog) is told, between two steps, of a
+        """The periods start `phase` s (0 <= phase < dt) after whole multiples of `dt` on the
+        monotonic clock, which every process of the machine shares: loop processes given
+        phases spread over the period step in turn, not all at once (app.live.remote).
+
+        `on_fault` (a watchdog's trip, app.live.watchdog) is told, between two steps, of a
         stall, more than `stall_bound` s between the starts of two periods' steps (the time a
         robot runs on one command), and of a step that raises; without it, a step that raises
         ends the loop thread. A stall, not the lateness against the wall clock: a robot whose
         own clock paces the loop (libfranka's `readOnce`) at a little under the wall clock's
         rate, as a simulator on a busy machine does, falls behind steadily without a stall."""
+        if not 0.0 <= phase < dt:
+            raise ValueError(f"phase = {phase!r} s is out of range [0, {dt:g})")
         self.dt = dt
+        self.phase = phase
         self._on_fault = on_fault
         self._stall_bound = stall_bound
         self._members: tuple[Periodic, ...] = ()
@@ -112,7 +120,8 @@ class LoopScheduler:
         clock = time.perf_counter
         dt = self.dt
         turn = 0
-        deadline = previous = clock()
+        previous = clock()
+        deadline = (math.floor(previous / dt) + 1) * dt + self.phase
         while True:
             members = self._members
             if not members:
@@ -124,7 +133,8 @@ class LoopScheduler:
                 time.sleep(deadline - now)
                 continue
             for _ in range(MAX_BURST):
-                if deadline > now:
+                members = self._members  # one added or removed counts from the next period on
+                if deadline > now or not members:
                     break
                 if now - previous > self._stall_bound:
                     self._fault(
