@@ -63,12 +63,25 @@ TRIAL_TIMEOUT = 120.0
 """Wall time (s) after which a trial that has not ended by itself is stopped (and counted)."""
 START_TIMEOUT = 60.0
 """Wall time (s) allowed for the server, and the Viser tabs' sessions, to come up."""
+BROWSER_NICE = 10
+"""Nice value the Viser tabs' Chromium runs at. The tabs stand in for the participants' own
+machines; sharing the server's cores, they yield them to the servers, whose feedback streams
+otherwise stalled past their ping timeout with 4 tabs on 2 cores. (The loops run real-time,
+ahead of both either way.)"""
 STOP_TIMEOUT = 30.0
 """Wall time (s) allowed for the server to write everything and exit after SIGTERM."""
 
 
 class SoakError(RuntimeError):
     """The soak could not run (the server did not start, a request failed); says why."""
+
+
+class Refused(SoakError):
+    """The server answered a request with an error status (`status`)."""
+
+    def __init__(self, message: str, status: int) -> None:
+        super().__init__(message)
+        self.status = status
 
 
 @dataclass
@@ -162,7 +175,9 @@ class Client:
             with urllib.request.urlopen(request, timeout=10.0) as response:
                 text = response.read()
         except urllib.error.HTTPError as error:
-            raise SoakError(f"{method} {path}: {error.code} {error.read().decode()}") from None
+            raise Refused(
+                f"{method} {path}: {error.code} {error.read().decode()}", error.code
+            ) from None
         except OSError as error:
             raise SoakError(f"{method} {path}: {error}") from None
         return json.loads(text) if text else None
@@ -255,14 +270,18 @@ async def _consume_feedback(url: str, run: SessionRun) -> None:
                 last = now
 
 
-async def _open_viser_tabs(viser_url: str, client: Client, tabs: int):
-    """`tabs` Chromium tabs on the Viser server (software WebGL), each with its session;
-    (browser handle, their session ids)."""
+async def _open_viser_tabs(viser_url: str, client: Client, tabs: int, folder: Path):
+    """`tabs` Chromium tabs on the Viser server (software WebGL, at nice BROWSER_NICE through a
+    launcher written in `folder`), each with its session; (browser handle, their session
+    ids)."""
     from playwright.async_api import async_playwright
 
+    launcher = folder / "chromium"
+    launcher.write_text(f'#!/bin/sh\nexec nice -n {BROWSER_NICE} /usr/bin/chromium "$@"\n')
+    launcher.chmod(0o755)
     playwright = await async_playwright().start()
     browser = await playwright.chromium.launch(
-        executable_path="/usr/bin/chromium",
+        executable_path=str(launcher),
         args=["--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
               "--enable-unsafe-swiftshader", "--no-first-run",
               # every tab draws as a visible one would, none throttled as in the background
@@ -284,14 +303,14 @@ async def _open_viser_tabs(viser_url: str, client: Client, tabs: int):
 
 
 async def _soak(
-    client: Client, viser_url: str, sessions: int, seconds: float, viser_tabs: int
+    client: Client, viser_url: str, sessions: int, seconds: float, viser_tabs: int, data: Path
 ) -> tuple[list[SessionRun], float]:
     """Create the sessions (the first `viser_tabs` Viser tabs), drive them for `seconds`, stop
     their trials; (runs, wall s)."""
     runs: list[SessionRun] = []
     browser = None
     if viser_tabs:
-        browser, tab_ids = await _open_viser_tabs(viser_url, client, viser_tabs)
+        browser, tab_ids = await _open_viser_tabs(viser_url, client, viser_tabs, data)
         runs += [SessionRun(tab_id, "viewer", i % len(MODES)) for i, tab_id in enumerate(tab_ids)]
     for i in range(len(runs), sessions):
         state = await client.acall("POST", "/api/sessions", {"autopilot": True})
@@ -328,7 +347,11 @@ async def _soak(
         wall = time.monotonic() - started
         for run in runs:
             if run.end["trial_status"] == "running":
-                await client.acall("POST", f"/api/sessions/{run.id}/trial", {"action": "stop"})
+                try:
+                    await client.acall("POST", f"/api/sessions/{run.id}/trial", {"action": "stop"})
+                except Refused as error:  # 409: it completed since its state was read
+                    if error.status != 409:
+                        raise
     finally:
         for reader in readers:
             reader.cancel()
@@ -476,7 +499,9 @@ def soak(
     load_start = os.getloadavg()
     idle_start, cpu_start, wall_start = _machine_idle(), _cpu_ticks(process.pid), time.time()
     try:
-        runs, wall = asyncio.run(_soak(Client(base), viser_url, sessions, seconds, viser_tabs))
+        runs, wall = asyncio.run(
+            _soak(Client(base), viser_url, sessions, seconds, viser_tabs, data)
+        )
         server_cpu = (_cpu_ticks(process.pid) - cpu_start) / (time.time() - wall_start)
     except SoakError as error:
         try:  # a killed server's sockets close a moment before it can be reaped
