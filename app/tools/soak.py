@@ -64,7 +64,8 @@ TRIAL_TIMEOUT = 120.0
 START_TIMEOUT = 60.0
 """Wall time (s) allowed for the server, and the Viser tabs' sessions, to come up."""
 BROWSER_NICE = 10
-"""Nice value the Viser tabs' Chromium runs at. The tabs stand in for the participants' own
+"""Nice value the Viser tabs' Chromium runs at, without the capability to lower it (Chromium
+run as root raises its own threads to nice -8). The tabs stand in for the participants' own
 machines; sharing the server's cores, they yield them to the servers, whose feedback streams
 otherwise stalled past their ping timeout with 4 tabs on 2 cores. (The loops run real-time,
 ahead of both either way.)"""
@@ -277,7 +278,10 @@ async def _open_viser_tabs(viser_url: str, client: Client, tabs: int, folder: Pa
     from playwright.async_api import async_playwright
 
     launcher = folder / "chromium"
-    launcher.write_text(f'#!/bin/sh\nexec nice -n {BROWSER_NICE} /usr/bin/chromium "$@"\n')
+    launcher.write_text(
+        "#!/bin/sh\nexec setpriv --bounding-set -sys_nice --inh-caps -sys_nice "
+        f'nice -n {BROWSER_NICE} /usr/bin/chromium "$@"\n'
+    )
     launcher.chmod(0o755)
     playwright = await async_playwright().start()
     browser = await playwright.chromium.launch(
