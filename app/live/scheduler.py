@@ -33,7 +33,7 @@ commands, the publisher, the recorder's feeder and listener. Below the loop thre
 never delay a step that is due; real-time all the same, because each holds the GIL the loop
 thread needs for a few microseconds at a time, and a holder that waits behind the servers' or
 the browsers' threads for a core keeps the loop waiting as long (a priority inversion:
-docs/soak.md, "Two loop processes")."""
+docs/soak.md, "The loops in processes of their own")."""
 LOOP_NICE = -10
 """Nice value of the loop thread (and of the helpers) where the real-time policy is not
 permitted but this is."""
