@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import socket
 import sys
 from urllib.parse import urlsplit
@@ -15,6 +16,9 @@ from conftest import free_port, printed_demo
 
 from app import __version__
 from app.cli import SUBCOMMANDS, HelpFormatter, main
+
+ALL_CPUS = ",".join(map(str, sorted(os.sched_getaffinity(0))))
+"""Every CPU this process may run on: as --loop-cpus, none left for the servers."""
 
 
 def _parser(name: str) -> argparse.ArgumentParser:
@@ -61,6 +65,12 @@ def test_version(capsys):
         (["--loop-processes", "5"], "--loop-processes = 5 is out of range [1, 4]"),
         (["--max-sessions", "2", "--loop-processes", "0"], "--loop-processes = 0 is out of range"),
         (["--model", "/no/such/model.xml"], "--model /no/such/model.xml"),
+        (["--loop-cpus", "one"], "--loop-cpus 'one' is not a CPU list such as 1, 2,3 or 0-3"),
+        (
+            ["--loop-cpus", "4096"],
+            "--loop-cpus '4096': CPU 4096 is not one this process may run on",
+        ),
+        (["--loop-cpus", ALL_CPUS], f"--loop-cpus '{ALL_CPUS}' leaves no CPU for the servers"),
     ],
 )
 def test_demo_argument_errors_go_to_stderr_with_exit_2(tmp_path, capsys, args, said):

@@ -21,7 +21,7 @@ from conftest import start_demo
 from app.live.loop_process import LoopConfig, serve
 from app.live.manager import ServerFull, SessionManager, SessionNotFound
 from app.live.remote import LoopProcesses, LoopRefused, RemoteManager
-from app.live.scheduler import HELPER_PRIORITY, LOOP_PRIORITY
+from app.live.scheduler import HELPER_PRIORITY, LOOP_PRIORITY, parse_cpus
 from app.live.session import InvalidInput, Session, SessionError
 from app.live.watchdog import WATCHDOG_STALL
 from app.recording.recorder import WRITER_NICE, Recorder
@@ -131,6 +131,63 @@ def test_a_loop_process_runs_its_threads_real_time_the_loop_first_and_its_writer
     assert sorted(real_time, reverse=True)[:5] == [LOOP_PRIORITY] + 4 * [HELPER_PRIORITY]
     assert os.sched_getscheduler(writer) == os.SCHED_OTHER
     assert os.getpriority(os.PRIO_PROCESS, writer) == WRITER_NICE
+
+
+@pytest.mark.parametrize(
+    ("text", "cpus"), [("1", {1}), ("0,2", {0, 2}), ("2-4", {2, 3, 4}), (" 0 , 3-4 ", {0, 3, 4})]
+)
+def test_a_cpu_list_reads_as_the_kernel_writes_one(text, cpus):
+    assert parse_cpus(text) == cpus
+
+
+@pytest.mark.parametrize(
+    ("text", "said"),
+    [
+        ("a", "'a' is not a CPU list such as 1, 2,3 or 0-3"),
+        ("1,", "'1,' is not a CPU list"),
+        ("3-1", "'3-1': '3-1' is not a CPU or a range of CPUs"),
+        ("-1", "'-1' is not a CPU list"),
+        ("0-", "'0-' is not a CPU list"),
+    ],
+)
+def test_a_bad_cpu_list_is_named(text, said):
+    with pytest.raises(ValueError) as error:
+        parse_cpus(text)
+    assert said in str(error.value)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_loop_cpus_keep_the_loops_there_and_everything_else_off_them(tmp_path):
+    """`pbsc demo --loop-cpus C`: every thread of the loop processes on C, the servers' and
+    the writers' on the other CPUs, a trial recorded all the same."""
+    allowed = sorted(os.sched_getaffinity(0))
+    loop_cpu = allowed[-1]
+    process, base = start_demo(tmp_path, "--max-sessions", "2", "--loop-cpus", str(loop_cpu))
+    try:
+        session = httpx.post(f"{base}/api/sessions", json={}).json()["id"]  # its loop thread
+        trial = f"{base}/api/sessions/{session}/trial"
+        trial_id = httpx.post(trial, json={"action": "start"}).json()["trial_id"]
+        time.sleep(0.2)
+        assert httpx.post(trial, json={"action": "stop"}).status_code == 200
+
+        def cpus(pid: int) -> list[set[int]]:
+            tasks = Path(f"/proc/{pid}/task")
+            return [os.sched_getaffinity(int(t.name)) for t in tasks.iterdir()]
+
+        def children(pid: int) -> list[int]:
+            return [int(c) for c in (Path(f"/proc/{pid}/task/{pid}/children").read_text().split())]
+
+        loops = [c for c in children(process.pid) if children(c)]  # each with its writer
+        writers = [w for loop in loops for w in children(loop)]
+        assert len(loops) == 2 and len(writers) == 2
+        others = set(allowed) - {loop_cpu}
+        assert all(c == {loop_cpu} for loop in loops for c in cpus(loop))
+        assert all(c == others for pid in (process.pid, *writers) for c in cpus(pid))
+        assert httpx.get(f"{base}/api/trials/{trial_id}").json()["status"] == "stopped"
+    finally:
+        process.send_signal(signal.SIGINT)
+        output = process.communicate(timeout=30)[0]
+    assert process.returncode == 0, output
 
 
 def test_the_loop_processes_step_in_turn_over_the_period(loops):

@@ -104,6 +104,8 @@ def test_bad_arguments_exit_2(capsys):
     assert "out of range" in capsys.readouterr().err
     assert main(["soak", "--sessions", "2", "--viser-tabs", "3"]) == 2
     assert "--viser-tabs = 3 is out of range [0, 2]" in capsys.readouterr().err
+    assert main(["soak", "--loop-cpus", "0-"]) == 2
+    assert "pbsc soak: --loop-cpus '0-' is not a CPU list" in capsys.readouterr().err
 
 
 def test_a_server_that_cannot_start_is_reported_with_the_end_of_its_log(tmp_path):
@@ -123,7 +125,7 @@ def test_short_soak_reports_every_session_and_checks_its_samples(tmp_path):
     assert result.returncode == (0 if report["ok"] else 1), result.stderr
     assert report["seconds"] >= 24 and len(report["sessions"]) == 2
     assert report["loop_processes"] == 2  # pbsc demo's default: one per session
-    assert report["viser_tabs"] == 0
+    assert report["viser_tabs"] == 0 and report["loop_cpus"] is None
     assert (tmp_path / "pbsc.sqlite3").exists()
     # The machine was at least as busy as the server on it.
     assert 0.0 < report["server_cpu"] <= (os.cpu_count() or 1) * report["machine_busy"] * 1.05

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import os
 import secrets
 import signal
 import sys
@@ -33,6 +34,7 @@ from app.live.api import create_app
 from app.live.feedback import WS_MAX_BYTES
 from app.live.loop_process import LoopConfig
 from app.live.remote import LoopProcesses, LoopRefused, RemoteManager
+from app.live.scheduler import format_cpus, keep_to_cpus, parse_cpus
 from app.live.study import Study
 from robot.model import ModelError
 from robot.robot import Robot
@@ -57,6 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--loop-processes", type=int, metavar="N",
         help="processes the sessions' 1 kHz loops run in, the sessions shared out over them "
         "(default: one per session, --max-sessions; 1 with --robot franka)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--loop-cpus", metavar="CPUS",
+        help="keep these CPUs (e.g. 1, 2,3 or 2-3) for the loop processes, and run the servers "
+        "and the recording writers on the others (default: any CPU; docs/live.md)",
     )  # fmt: skip
     parser.add_argument(
         "--robot", choices=("sim", "franka"), default="sim",
@@ -112,6 +119,19 @@ def access(host: str, token: str | None) -> tuple[str | None, list[str]]:
     return token, lines
 
 
+def split_cpus(text: str) -> tuple[frozenset[int], frozenset[int]]:
+    """`--loop-cpus text`: (the loops' CPUs, the servers': the others this process may run on);
+    ValueError naming what is wrong."""
+    cpus = parse_cpus(text)
+    allowed = frozenset(os.sched_getaffinity(0))
+    where = f"this process may run on {format_cpus(allowed)}"
+    if not cpus <= allowed:
+        raise ValueError(f"{text!r}: CPU {format_cpus(cpus - allowed)} is not one {where}")
+    if cpus == allowed:
+        raise ValueError(f"{text!r} leaves no CPU for the servers ({where})")
+    return cpus, allowed - cpus
+
+
 def _refuse(message: str) -> int:
     """An argument error: said on stderr, exit status 2 (as argparse's own)."""
     print(f"pbsc demo: {message}", file=sys.stderr)
@@ -151,10 +171,18 @@ def run(args: argparse.Namespace) -> int:
             f"--loop-processes = {processes} is out of range [1, {args.max_sessions}] "
             "(the session cap; 1 with --robot franka)"
         )
+    loop_cpus = None
+    if args.loop_cpus is not None:
+        try:
+            loop_cpus, server_cpus = split_cpus(args.loop_cpus)
+        except ValueError as error:
+            return _refuse(f"--loop-cpus {error}")
+        keep_to_cpus(server_cpus)  # the loop processes start here, then move to theirs
     token, access_lines = access(args.host, args.token)
     config = LoopConfig(
-        args.max_sessions, args.model, args.data / DB_NAME, robot_ip, args.franka_params
-    )
+        args.max_sessions, args.model, args.data / DB_NAME, robot_ip, args.franka_params,
+        cpus=loop_cpus,
+    )  # fmt: skip
     try:
         loops = LoopProcesses(config, processes)
     except LoopRefused as error:

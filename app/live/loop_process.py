@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING
 
 from app.live.commands import Command, Done, Failed, Published, Refused, Reply, Shutdown, Started
 from app.live.manager import ServerFull, SessionManager
-from app.live.scheduler import HELPER_PRIORITY, raise_priority
+from app.live.scheduler import HELPER_PRIORITY, keep_to_cpus, raise_priority
 from app.live.session import PUBLISH_PERIOD
 from app.live.snapshot import Snapshot
 from app.live.watchdog import WATCHDOG_STALL
@@ -73,6 +73,8 @@ class LoopConfig:
     """JSON of robot.params.FrankaParams fields for the real arm (None: the defaults)."""
     phase: float = 0.0
     """Where in each 1 ms period of the machine's monotonic clock its loop steps (s)."""
+    cpus: frozenset[int] | None = None
+    """The CPUs its threads run on, its writer process excepted (None: where the servers run)."""
 
 
 class Terminated(BaseException):
@@ -120,7 +122,9 @@ def main(
         # stalls are the machine's, and would stop the arm at every one.
         if franka.params.enforce_realtime:
             stall_bound = WATCHDOG_STALL
-    recorder = Recorder(config.db_path, trial_ids=trial_ids)
+    recorder = Recorder(config.db_path, trial_ids=trial_ids)  # its writer on the servers' CPUs
+    if config.cpus is not None:
+        keep_to_cpus(config.cpus)  # the loop thread, started later, inherits them
     manager = SessionManager(
         config.cap, recorder, config.model, arm, stall_bound=stall_bound, phase=config.phase
     )

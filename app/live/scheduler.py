@@ -178,6 +178,38 @@ def tune_interpreter() -> None:
     gc.freeze()
 
 
+def parse_cpus(text: str) -> frozenset[int]:
+    """The CPUs of a list such as "1", "2,3" or "0-3" (ValueError naming what is wrong)."""
+    cpus: set[int] = set()
+    for part in text.split(","):
+        first, dash, last = part.strip().partition("-")
+        try:
+            low, high = int(first), int(last if dash else first)
+        except ValueError:
+            raise ValueError(f"{text!r} is not a CPU list such as 1, 2,3 or 0-3") from None
+        if not 0 <= low <= high:
+            raise ValueError(f"{text!r}: {part.strip()!r} is not a CPU or a range of CPUs")
+        cpus.update(range(low, high + 1))
+    return frozenset(cpus)
+
+
+def format_cpus(cpus: frozenset[int]) -> str:
+    """`cpus` as a list `parse_cpus` reads ("0,2,3")."""
+    return ",".join(map(str, sorted(cpus)))
+
+
+def keep_to_cpus(cpus: frozenset[int]) -> None:
+    """Every thread of this process to run only on `cpus`; the threads and processes they start
+    later inherit that. Used to keep a core for the loop processes (`pbsc demo --loop-cpus`,
+    docs/live.md): on a kernel without full preemption a woken real-time thread waits for the
+    next preemption point of whatever runs on its core, so the loops' cores run nothing else."""
+    for task in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(task), cpus)
+        except ProcessLookupError:  # a thread that ended meanwhile
+            pass
+
+
 def raise_priority(thread_id: int = 0, priority: int = LOOP_PRIORITY) -> None:
     """The thread `thread_id` (a native id; 0: the calling thread) to SCHED_FIFO at `priority`,
     not inherited by processes or threads it would start; where that is not permitted, to nice

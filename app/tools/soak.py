@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from websockets.asyncio.client import connect
 
-from app.live.demo import DB_NAME
+from app.live.demo import DB_NAME, split_cpus
 from app.loop.trial import HANDS
 from app.recording.reader import Reader
 from controller.params import MODES
@@ -188,12 +188,18 @@ class Client:
 
 
 def _start_server(
-    data: Path, sessions: int, model: str, loop_processes: int | None = None
+    data: Path,
+    sessions: int,
+    model: str,
+    loop_processes: int | None = None,
+    loop_cpus: str | None = None,
 ) -> tuple[subprocess.Popen, str, str]:
     """`pbsc demo` (with Viser) in a subprocess on free ports, output to data/server.log;
     (process, REST base URL, Viser URL) once REST answers."""
     api, viser = _free_port(), _free_port()
     processes = [] if loop_processes is None else ["--loop-processes", str(loop_processes)]
+    if loop_cpus is not None:
+        processes += ["--loop-cpus", loop_cpus]
     with open(data / "server.log", "w") as log:
         process = subprocess.Popen(
             [sys.executable, "-m", "app.cli", "demo", "--api-port", str(api), "--viser-port",
@@ -273,8 +279,8 @@ async def _consume_feedback(url: str, run: SessionRun) -> None:
 
 async def _open_viser_tabs(viser_url: str, client: Client, tabs: int, folder: Path):
     """`tabs` Chromium tabs on the Viser server (software WebGL, at nice BROWSER_NICE through a
-    launcher written in `folder`), each with its session; (browser handle, their session
-    ids)."""
+    launcher written in `folder`, their scheduler autogroups too), each with its session;
+    (browser handle, their session ids)."""
     from playwright.async_api import async_playwright
 
     launcher = folder / "chromium"
@@ -299,6 +305,7 @@ async def _open_viser_tabs(viser_url: str, client: Client, tabs: int, folder: Pa
     while time.monotonic() < deadline:
         viewers = [s for s in await client.acall("GET", "/api/sessions") if s["kind"] == "viewer"]
         if len(viewers) == tabs:
+            _nice_autogroups(os.getpid())
             return (playwright, browser), [viewer["id"] for viewer in viewers]
         await asyncio.sleep(0.5)
     await browser.close()
@@ -307,7 +314,12 @@ async def _open_viser_tabs(viser_url: str, client: Client, tabs: int, folder: Pa
 
 
 async def _soak(
-    client: Client, viser_url: str, sessions: int, seconds: float, viser_tabs: int, data: Path
+    client: Client,
+    viser_url: str,
+    sessions: int,
+    seconds: float,
+    viser_tabs: int,
+    data: Path,
 ) -> tuple[list[SessionRun], float]:
     """Create the sessions (the first `viser_tabs` Viser tabs), drive them for `seconds`, stop
     their trials; (runs, wall s)."""
@@ -377,6 +389,25 @@ def _children(pid: int) -> list[int]:
         for task in Path(f"/proc/{pid}/task").iterdir()
         for child in (task / "children").read_text().split()
     ]
+
+
+def _nice_autogroups(pid: int) -> None:
+    """Every scheduler autogroup of `pid`'s descendants other than its own (Chromium's
+    processes, each in a session of its own: sched(7)) to nice BROWSER_NICE. Under autogroup
+    scheduling a process's nice value counts only against the processes of its autogroup, so
+    without this the tabs, nice 10 as they are, shared the cores with the servers as equals."""
+    own = Path(f"/proc/{pid}/autogroup")
+    if not own.exists():  # a kernel without autogroups: the nice values count as they are
+        return
+    group = own.read_text().split()[0]
+    for child in _children(pid):
+        autogroup = Path(f"/proc/{child}/autogroup")
+        try:
+            if autogroup.read_text().split()[0] != group:
+                autogroup.write_text(str(BROWSER_NICE))
+            _nice_autogroups(child)
+        except OSError:  # gone meanwhile
+            continue
 
 
 def _is_loop_process(pid: int) -> bool:
@@ -450,7 +481,8 @@ def format_table(report: dict[str, Any]) -> str:
     )
     lines = [
         f"soak: {len(report['sessions'])} sessions ({report['viser_tabs']} Viser tabs) in "
-        f"{report['loop_processes']} loop processes, {report['seconds']:.0f} s; load average "
+        f"{report['loop_processes']} loop processes (CPUs {report['loop_cpus'] or 'any'}), "
+        f"{report['seconds']:.0f} s; load average "
         f"{report['load_start'][0]:.2f} -> {report['load_end'][0]:.2f} (1 min); server CPU "
         f"{report['server_cpu']:.2f} cores, machine busy {100 * report['machine_busy']:.0f}%",
         header,
@@ -491,14 +523,15 @@ def soak(
     data: Path,
     viser_tabs: int = 0,
     loop_processes: int | None = None,
+    loop_cpus: str | None = None,
 ) -> dict[str, Any]:
-    """Run the soak (server in a subprocess, database under `data`; its loop processes
-    `pbsc demo`'s default unless given) and return the report."""
+    """Run the soak (server in a subprocess, database under `data`; its loop processes and
+    their CPUs `pbsc demo`'s default unless given) and return the report."""
     from robot.kinematics import Kinematics
     from robot.model import resolve_model
 
     kinematics = Kinematics(resolve_model(model))
-    process, base, viser_url = _start_server(data, sessions, model, loop_processes)
+    process, base, viser_url = _start_server(data, sessions, model, loop_processes, loop_cpus)
     loops = sum(_is_loop_process(child) for child in _children(process.pid))
     load_start = os.getloadavg()
     idle_start, cpu_start, wall_start = _machine_idle(), _cpu_ticks(process.pid), time.time()
@@ -529,6 +562,7 @@ def soak(
         "seconds": wall,
         "loop_processes": loops,
         "viser_tabs": viser_tabs,
+        "loop_cpus": loop_cpus,
         "load_start": list(load_start),
         "load_end": list(os.getloadavg()),
         "server_cpu": server_cpu,
@@ -553,6 +587,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the server's loop processes (default: pbsc demo's, one per session)",
     )  # fmt: skip
     parser.add_argument(
+        "--loop-cpus", metavar="CPUS",
+        help="pbsc demo --loop-cpus: the loops' CPUs (e.g. 1), the servers on the others "
+        "(default: any CPU)",
+    )  # fmt: skip
+    parser.add_argument(
         "--model", default="bundled", help='FR3 model: "bundled", "menagerie" or an MJCF path'
     )
     parser.add_argument(
@@ -575,6 +614,12 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.minutes) and 0.0 < args.minutes <= 24 * 60):
         print(f"pbsc soak: --minutes = {args.minutes} is out of range (0, 1440]", file=sys.stderr)
         return 2
+    if args.loop_cpus is not None:
+        try:
+            split_cpus(args.loop_cpus)
+        except ValueError as error:
+            print(f"pbsc soak: --loop-cpus {error}", file=sys.stderr)
+            return 2
     with contextlib.ExitStack() as stack:
         if args.data is None:
             data = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="pbsc-soak-")))
@@ -589,7 +634,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             report = soak(
                 args.sessions, 60.0 * args.minutes, args.model, data, args.viser_tabs,
-                args.loop_processes,
+                args.loop_processes, args.loop_cpus,
             )  # fmt: skip
         except SoakError as error:
             print(f"soak failed: {error}", file=sys.stderr)
