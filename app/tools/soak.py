@@ -66,8 +66,9 @@ START_TIMEOUT = 60.0
 BROWSER_NICE = 10
 """Nice value the Viser tabs' Chromium runs at, without the capability to lower it (Chromium
 run as root raises its own threads to nice -8). The tabs stand in for the participants' own
-machines; sharing the server's cores, they yield them to the servers, whose feedback streams
-otherwise stalled past their ping timeout with 4 tabs on 2 cores. (The loops run real-time,
+machines; sharing the server's cores, they are to yield them to the servers. Where the kernel
+schedules by autogroup, as this VM's does, that holds only within Chromium's own autogroup,
+not against the servers' (docs/soak.md, "The tabs' autogroup"). (The loops run real-time,
 ahead of both either way.)"""
 STOP_TIMEOUT = 30.0
 """Wall time (s) allowed for the server to write everything and exit after SIGTERM."""
@@ -279,8 +280,8 @@ async def _consume_feedback(url: str, run: SessionRun) -> None:
 
 async def _open_viser_tabs(viser_url: str, client: Client, tabs: int, folder: Path):
     """`tabs` Chromium tabs on the Viser server (software WebGL, at nice BROWSER_NICE through a
-    launcher written in `folder`, their scheduler autogroups too), each with its session;
-    (browser handle, their session ids)."""
+    launcher written in `folder`), each with its session; (browser handle, their session
+    ids)."""
     from playwright.async_api import async_playwright
 
     launcher = folder / "chromium"
@@ -305,7 +306,6 @@ async def _open_viser_tabs(viser_url: str, client: Client, tabs: int, folder: Pa
     while time.monotonic() < deadline:
         viewers = [s for s in await client.acall("GET", "/api/sessions") if s["kind"] == "viewer"]
         if len(viewers) == tabs:
-            _nice_autogroups(os.getpid())
             return (playwright, browser), [viewer["id"] for viewer in viewers]
         await asyncio.sleep(0.5)
     await browser.close()
@@ -314,12 +314,7 @@ async def _open_viser_tabs(viser_url: str, client: Client, tabs: int, folder: Pa
 
 
 async def _soak(
-    client: Client,
-    viser_url: str,
-    sessions: int,
-    seconds: float,
-    viser_tabs: int,
-    data: Path,
+    client: Client, viser_url: str, sessions: int, seconds: float, viser_tabs: int, data: Path
 ) -> tuple[list[SessionRun], float]:
     """Create the sessions (the first `viser_tabs` Viser tabs), drive them for `seconds`, stop
     their trials; (runs, wall s)."""
@@ -389,25 +384,6 @@ def _children(pid: int) -> list[int]:
         for task in Path(f"/proc/{pid}/task").iterdir()
         for child in (task / "children").read_text().split()
     ]
-
-
-def _nice_autogroups(pid: int) -> None:
-    """Every scheduler autogroup of `pid`'s descendants other than its own (Chromium's
-    processes, each in a session of its own: sched(7)) to nice BROWSER_NICE. Under autogroup
-    scheduling a process's nice value counts only against the processes of its autogroup, so
-    without this the tabs, nice 10 as they are, shared the cores with the servers as equals."""
-    own = Path(f"/proc/{pid}/autogroup")
-    if not own.exists():  # a kernel without autogroups: the nice values count as they are
-        return
-    group = own.read_text().split()[0]
-    for child in _children(pid):
-        autogroup = Path(f"/proc/{child}/autogroup")
-        try:
-            if autogroup.read_text().split()[0] != group:
-                autogroup.write_text(str(BROWSER_NICE))
-            _nice_autogroups(child)
-        except OSError:  # gone meanwhile
-            continue
 
 
 def _is_loop_process(pid: int) -> bool:
