@@ -26,7 +26,6 @@ import logging
 import multiprocessing
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from multiprocessing.connection import Connection
 from pathlib import Path as FilePath
 from typing import Any
@@ -224,10 +223,9 @@ class LoopProcesses:
         """The database the loop processes record to, read here."""
 
     def shutdown(self) -> None:
-        """End every session, release the arm and write every recorded sample; idempotent. The
-        processes end at once, each writing its own samples."""
-        with ThreadPoolExecutor(len(self.loops), thread_name_prefix="loop-shutdown") as pool:
-            list(pool.map(LoopProcess.shutdown, self.loops))
+        """End every session, release the arm and write every recorded sample; idempotent."""
+        for loop in self.loops:
+            loop.shutdown()
 
 
 class RemoteSession:
