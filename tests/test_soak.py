@@ -159,7 +159,11 @@ def test_a_server_killed_during_the_run_ends_the_soak_with_its_status(tmp_path):
             ).stdout.split()
             server = int(found[0]) if found else None
         assert server is not None, "the soak started no server"
-        time.sleep(8)  # the sessions exist and are driven
+        log = tmp_path / "server.log"
+        while "Ctrl-C stops." not in (log.read_text() if log.exists() else ""):
+            assert time.monotonic() < deadline, "the server did not come up"
+            time.sleep(0.5)
+        time.sleep(5)  # the sessions exist and are driven
         os.kill(server, signal.SIGKILL)
         out, err = soak.communicate(timeout=60)
     finally:
