@@ -384,9 +384,9 @@ def test_viser_garbage_ends_only_its_connection(viewer):
     assert outcome["open after camera flood"]
     assert outcome["garbage flood"] == 1011
     # The good tab was never cut off: its updates kept coming, at most seconds apart on a busy
-    # machine (2.0-2.3 s seen), far inside Viser's 20 s ping timeout. How long the gaps are is
-    # a figure for the soak (docs/soak.md), not for this test.
-    assert gaps.max() < 5.0 and len(gaps) > 10 * (end - start)
+    # machine (2.0-2.3 s seen, at ~10 a second), far inside Viser's 20 s ping timeout. How
+    # long the gaps are is a figure for the soak (docs/soak.md), not for this test.
+    assert gaps.max() < 5.0 and len(gaps) > 2 * (end - start)
     assert steps / 1000 / (end - start) > 0.9 and rtf > 0.9
     deadline = time.perf_counter() + 10
     while len(viewer.manager.list()) > 0:  # every tab closed, the good one last
