@@ -198,14 +198,14 @@ def _start_server(
     """`pbsc demo` (with Viser) in a subprocess on free ports, output to data/server.log;
     (process, REST base URL, Viser URL) once REST answers."""
     api, viser = _free_port(), _free_port()
-    processes = [] if loop_processes is None else ["--loop-processes", str(loop_processes)]
+    options = [] if loop_processes is None else ["--loop-processes", str(loop_processes)]
     if loop_cpus is not None:
-        processes += ["--loop-cpus", loop_cpus]
+        options += ["--loop-cpus", loop_cpus]
     with open(data / "server.log", "w") as log:
         process = subprocess.Popen(
             [sys.executable, "-m", "app.cli", "demo", "--api-port", str(api), "--viser-port",
              str(viser), "--data", str(data), "--max-sessions", str(sessions), "--model", model,
-             *processes],
+             *options],
             stdout=log, stderr=subprocess.STDOUT, text=True,
         )  # fmt: skip
     client = Client(f"http://127.0.0.1:{api}")
