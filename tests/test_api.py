@@ -235,9 +235,12 @@ def test_websocket_streams_and_moves_the_handle(http, server):
     assert asyncio.run(unknown()) == 4404
 
 
-def drive_around_circle(base: str, sid: str, lead: float = 0.03, timeout: float = 60.0) -> dict:
+def drive_around_circle(base: str, sid: str, lead: float = 0.03, timeout: float = 180.0) -> dict:
     """Move the handle `lead` m ahead of the EE along the circle every ~20 ms until the trial
-    ends (as a person tracing it would); return the last state."""
+    ends (as a person tracing it would); return the last state.
+
+    The pace is the round trips': the EE stops when it reaches a handle not yet moved on, so a
+    slow machine makes the trial longer, not wrong. `timeout` bounds liveness, not speed."""
     with httpx.Client(base_url=base, timeout=10) as http:
         state = http.get(f"/api/sessions/{sid}/state").json()
         path = state["path"]
