@@ -88,10 +88,22 @@ def state(servers: tuple[Viewer, str]) -> Callable[[str], dict]:
     return get
 
 
-def _open_tab(browser, viewer: Viewer):
+@pytest.fixture
+def contexts(viewer: Viewer) -> Iterator[list]:
+    """The browser contexts a test opens, closed after it even when it fails: a tab left open
+    keeps its session, and with the cap at 2 the next tests would find the server full."""
+    opened: list = []
+    yield opened
+    for context in opened:
+        context.close()  # a no-op for a context the test closed
+    _wait(lambda: not viewer.sessions(), 10.0, "the tabs' sessions to be freed")
+
+
+def _open_tab(contexts: list, browser, viewer: Viewer):
     """A new browser context on the viewer; returns (context, page, client id, session)."""
     before = set(viewer.sessions())
     context = browser.new_context(viewport=VIEWPORT)
+    contexts.append(context)
     page = context.new_page()
     page.goto(viewer.url)
     new = _wait(lambda: set(viewer.sessions()) - before, 30.0, "the tab's session")
@@ -124,8 +136,8 @@ def _rotation(wxyz: np.ndarray) -> np.ndarray:
     )
 
 
-def test_page_shows_the_arm_and_its_session(browser, viewer: Viewer) -> None:
-    context, page, client_id, session = _open_tab(browser, viewer)
+def test_page_shows_the_arm_and_its_session(contexts, browser, viewer: Viewer) -> None:
+    context, page, client_id, session = _open_tab(contexts, browser, viewer)
     scene = viewer.tab_scene(client_id)
     assert scene is not None
     assert any(name.endswith("fr3_link7") for name in scene.arm.names)
@@ -142,8 +154,12 @@ def test_page_shows_the_arm_and_its_session(browser, viewer: Viewer) -> None:
     _close_tab(viewer, context, session)
 
 
-def test_mouse_drag_of_the_handle_moves_the_ee(browser, viewer: Viewer, state) -> None:
-    context, page, client_id, session = _open_tab(browser, viewer)
+def test_mouse_drag_of_the_handle_moves_the_ee(contexts, browser, viewer: Viewer, state) -> None:
+    context, page, client_id, session = _open_tab(contexts, browser, viewer)
+    # The EE starts on the circle and the pull below is off it, where in the shared mode the
+    # robot's own command weighs against the person's by their performances (in one CI run the
+    # EE went 4.8 cm along the path instead); standalone follows the pull alone (v_s = v_h).
+    session.set_mode("standalone")
     page.get_by_role("button", name="Top-down").click()
     client = viewer.server.get_clients()[client_id]
     _wait(lambda: abs(client.camera.fov - np.radians(25.0)) < 1e-3, 10.0, "the top-down camera")
@@ -166,8 +182,10 @@ def test_mouse_drag_of_the_handle_moves_the_ee(browser, viewer: Viewer, state) -
     _close_tab(viewer, context, session)
 
 
-def test_mode_switch_in_the_gui_changes_the_sessions_mode(browser, viewer: Viewer, state) -> None:
-    context, page, _, session = _open_tab(browser, viewer)
+def test_mode_switch_in_the_gui_changes_the_sessions_mode(
+    contexts, browser, viewer: Viewer, state
+) -> None:
+    context, page, _, session = _open_tab(contexts, browser, viewer)
     assert state(session.id)["mode"] == "shared"
     page.get_by_label("Mode", exact=True).click()
     page.get_by_role("option", name="impedance").click()
@@ -175,14 +193,15 @@ def test_mode_switch_in_the_gui_changes_the_sessions_mode(browser, viewer: Viewe
     _close_tab(viewer, context, session)
 
 
-def test_tabs_get_their_own_sessions_up_to_the_cap(browser, viewer: Viewer) -> None:
-    first, _, id_a, a = _open_tab(browser, viewer)
-    second, _, id_b, b = _open_tab(browser, viewer)
+def test_tabs_get_their_own_sessions_up_to_the_cap(contexts, browser, viewer: Viewer) -> None:
+    first, _, id_a, a = _open_tab(contexts, browser, viewer)
+    second, _, id_b, b = _open_tab(contexts, browser, viewer)
     assert id_a != id_b and a.id != b.id and a.station.robot is not b.station.robot
     a.set_handle(a.snapshot().x + np.array([0.0, 0.04, 0.0]))
     _wait(lambda: a.snapshot().x[1] > 0.005, 30.0, "session a to move")
     assert abs(b.snapshot().x[1]) < 1e-4, "session b moved with a"
     third = browser.new_context(viewport=VIEWPORT)
+    contexts.append(third)
     page = third.new_page()
     page.goto(viewer.url)
     page.get_by_text("Server full").first.wait_for(timeout=PAGE_TIMEOUT_MS)
