@@ -30,8 +30,9 @@ from robot.look import look
 pytestmark = pytest.mark.browser
 
 PAGE_TIMEOUT_MS = 60_000
-"""How long a tab may take to show its GUI: software WebGL in two other tabs can hold both
-cores of the test machine for tens of seconds."""
+"""How long a tab may take to show its GUI or carry out a click: software WebGL in two other
+tabs can hold both cores of the test machine for tens of seconds (a click on the mode
+selector ran past Playwright's default 30 s in one CI run)."""
 VIEWPORT = {"width": 1280, "height": 800}
 SCREENSHOT = "/tmp/pbsc_viewer.png"
 
@@ -103,6 +104,7 @@ def _open_tab(contexts: list, browser, viewer: Viewer):
     """A new browser context on the viewer; returns (context, page, client id, session)."""
     before = set(viewer.sessions())
     context = browser.new_context(viewport=VIEWPORT)
+    context.set_default_timeout(PAGE_TIMEOUT_MS)  # every click and wait of the tab
     contexts.append(context)
     page = context.new_page()
     page.goto(viewer.url)
@@ -141,7 +143,7 @@ def test_page_shows_the_arm_and_its_session(contexts, browser, viewer: Viewer) -
     scene = viewer.tab_scene(client_id)
     assert scene is not None
     assert any(name.endswith("fr3_link7") for name in scene.arm.names)
-    page.get_by_text(f"session {session.id}").wait_for(timeout=PAGE_TIMEOUT_MS)
+    page.get_by_text(f"session {session.id}").wait_for()
     page.get_by_text("Law parameters").wait_for()
 
     def view_spread() -> bool:
