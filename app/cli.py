@@ -16,12 +16,12 @@ from app import __version__
 
 SUBCOMMANDS = {
     "demo": ("app.live.demo", "start the live demo: Viser on :8080, feedback and REST on :8000"),
-    "study": ("app.study.protocol", "run the paper's study with simulated volunteers, or report"),
+    "study": ("app.study.trials", "run the paper's study with simulated volunteers, or report"),
     "replay": ("controller.replay", "run a mode of the law open-loop over a recorded CSV"),
     "bench": ("app.tools.bench", "time the law, the interface, the plant and the full loop"),
     "soak": ("app.tools.soak", "run concurrent volunteer-driven sessions for minutes, check them"),
     "export": ("app.recording.export", "write recorded trials as Parquet (one file per trial)"),
-    "models": ("app.live.models", "show which FR3 model is drawn and which is simulated"),
+    "models": ("app.live.view.models", "show which FR3 model is drawn and which is simulated"),
     "sweep": ("app.study.sweep", "run the study over a grid of law constants and person traits"),
 }
 

@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal, Self, get_args, get_origin, get_type_hints
 
+from controller.errors import PbscError
+
 Mode = Literal["standalone", "shared", "impedance"]
 """The law's three modes (the paper's standalone, SC and IC)."""
 MODES: tuple[Mode, ...] = get_args(Mode)
@@ -23,7 +25,7 @@ DT = 0.001
 and the period robot/ runs at; defined here because controller/ imports nothing of robot/."""
 
 
-class ParameterError(ValueError):
+class ParameterError(PbscError, ValueError):
     """A parameter is unknown, of the wrong type, or out of its range."""
 
 

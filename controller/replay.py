@@ -23,6 +23,7 @@ from typing import TextIO
 
 import numpy as np
 
+from controller.errors import PbscError
 from controller.law import make_law
 from controller.params import MODES, LawParams, ParameterError
 from controller.paths import Circle, Path, path_from_dict
@@ -35,7 +36,7 @@ OUTPUT_COLUMNS = (
 STUDY_RADIUS = 0.05
 
 
-class ReplayError(Exception):
+class ReplayError(PbscError):
     """Bad input: the message names the file and the row or key."""
 
 

@@ -33,6 +33,7 @@ import numpy as np
 import pinocchio as pin
 import pylibfranka as pf
 
+from controller.errors import PbscError
 from controller.params import DT
 from robot.interface import limit_rate
 from robot.params import FrankaParams, InterfaceParams, ReflexParams
@@ -58,7 +59,7 @@ has arrived and the motion may be finished."""
 _ZERO = np.zeros(3)
 
 
-class FrankaConnectionError(ConnectionError):
+class FrankaConnectionError(PbscError, ConnectionError):
     """No FR3 could be connected at the address given; the message is one line."""
 
 

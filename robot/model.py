@@ -17,6 +17,8 @@ from importlib import resources
 
 import numpy as np
 
+from controller.errors import PbscError
+
 JOINT_NAMES: tuple[str, ...] = tuple(f"fr3_joint{i}" for i in range(1, 8))
 """The seven FR3 joint names, base to flange."""
 
@@ -37,7 +39,7 @@ _MENAGERIE_NAME = "franka_fr3"
 _CACHE_DIR = pathlib.Path(tempfile.gettempdir()) / "pbsc_models"
 
 
-class ModelError(Exception):
+class ModelError(PbscError):
     """A model cannot be found, parsed, or lacks what the robot needs."""
 
 

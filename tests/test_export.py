@@ -12,8 +12,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.cli import main
-from app.live.api import create_app
 from app.live.manager import SessionManager
+from app.live.rest.app import create_app
 from app.loop.samples import SAMPLE_COLUMNS
 from app.recording.export import TRIALS_FILE, trial_file
 from app.recording.reader import Reader

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from conftest import serving
 
-from app.live.api import create_app
 from app.live.manager import SessionManager
+from app.live.rest.app import create_app
 from app.recording.recorder import Recorder
 
 pytestmark = pytest.mark.browser

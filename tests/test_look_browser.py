@@ -25,7 +25,7 @@ from test_viewer_browser import PAGE_TIMEOUT_MS, VIEWPORT
 
 import robot.look
 from app.live.manager import SessionManager
-from app.live.viewer import Viewer
+from app.live.view.viewer import Viewer
 from app.recording.recorder import Recorder
 from robot.model import franky_assets
 

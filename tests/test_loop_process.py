@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 from conftest import start_demo
 
-from app.live.loop_process import LoopConfig, serve
 from app.live.manager import ServerFull, SessionManager, SessionNotFound
-from app.live.remote import LoopProcesses, LoopRefused, RemoteManager
 from app.live.scheduler import HELPER_PRIORITY, LOOP_PRIORITY, parse_cpus
 from app.live.session import InvalidInput, Session, SessionError
+from app.live.transport.loop_process import LoopConfig, serve
+from app.live.transport.proxies import LoopProcesses, LoopRefused, RemoteManager
 from app.live.watchdog import WATCHDOG_STALL
 from app.recording.recorder import WRITER_NICE, Recorder
 from controller import ParameterError

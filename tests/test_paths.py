@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import running_demo
 
-from app.live.paths import PATH_REACH, SHAPES, points_path, shaped_path
+from app.loop.shapes import PATH_REACH, SHAPES, points_path, shaped_path
 from app.loop.trial import TRIAL_LOOPS
 from controller import ParameterError, Polyline
 

@@ -10,7 +10,7 @@ import pytest
 
 from app.loop.person import Person, PersonParams, default_person, min_jerk, non_dominant
 from app.loop.station import Station
-from app.study.protocol import thread_robot
+from app.study.trials import thread_robot
 from controller import Circle, LawParams
 from controller.params import ParameterError
 

@@ -14,14 +14,14 @@ from contextlib import closing
 import pytest
 from conftest import running_demo
 
-from app.loop.trial import HANDS
-from app.study.counterbalance import (
+from app.loop.conditions import (
     GROUP,
     LABELS,
     assign,
     assignment_from_json,
     balanced_latin_square,
 )
+from app.loop.trial import HANDS
 from controller.params import MODES
 
 
@@ -165,7 +165,7 @@ def test_a_protocol_over_rest_with_every_bad_input_refused(server):
 
 
 def test_the_end_questionnaire_needs_every_item_answered_or_skipped():
-    from app.live.protocol import InvalidAnswer, _final_items
+    from app.live.protocol.run import InvalidAnswer, _final_items
 
     tlx = {label: dict.fromkeys(("mental", "physical", "temporal", "performance", "effort",
                                  "frustration"), 50.0) for label in LABELS}  # fmt: skip

@@ -25,10 +25,10 @@ import httpx
 import pytest
 from conftest import serving
 
-from app.live.api import create_app
 from app.live.manager import SessionManager
+from app.live.rest.app import create_app
+from app.loop.conditions import assign
 from app.recording.recorder import Recorder
-from app.study.counterbalance import assign
 from controller.params import MODES
 
 pytestmark = pytest.mark.browser

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from app.recording.recorder import Recorder
-from app.study import protocol as study
+from app.study import trials as study
 from app.study.engine import run_trials
 from app.study.population import draw_population
-from app.study.protocol import TrialRecord, simulate, study_specs, trial_seed
 from app.study.report import Figure, Heading, Html, Items, Markdown, Paragraph, Table
 from app.study.statistics import PAPER_TABLE1, trials_frame
+from app.study.trials import TrialRecord, simulate, study_specs, trial_seed
 from controller import LawParams, path_from_dict
 from controller.params import MODES
 

@@ -20,10 +20,10 @@ import pytest
 import uvicorn
 from conftest import free_port
 
-from app.live.api import create_app
 from app.live.manager import SessionManager
-from app.live.scene import HANDLE_SCALE
-from app.live.viewer import Viewer
+from app.live.rest.app import create_app
+from app.live.view.scene import HANDLE_SCALE
+from app.live.view.viewer import Viewer
 from app.recording.recorder import Recorder
 from robot.look import look
 

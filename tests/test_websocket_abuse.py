@@ -7,7 +7,7 @@ another session's socket keeps receiving states at its normal rate, that session
 real time and REST answers promptly. A feedback tab closed mid-drag (the socket dropped without
 a release) lets go of the handle, and the robot comes to rest.
 
-The Viser server's own WebSocket (app.live.viewer.Viewer on a free port, a raw client speaking its
+The Viser server's own WebSocket (app.live.view.viewer.Viewer on a free port, a raw client speaking its
 subprotocol): garbage text and binary frames, msgpack of the wrong shape, a 10 MB frame, and
 floods of valid and of garbage messages; each garbage message ends that connection (Viser's
 handler raises and the connection closes with 1011), its tab's session is closed, and another
@@ -31,7 +31,7 @@ import websockets
 from conftest import running_demo
 
 from app.live.manager import SessionManager
-from app.live.viewer import Viewer
+from app.live.view.viewer import Viewer
 from app.recording.recorder import Recorder
 
 FLOOD = 5000

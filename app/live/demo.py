@@ -10,7 +10,7 @@ page require an access token (`--token`, or one generated and printed), given as
 `Authorization: Bearer TOKEN` or `?token=TOKEN`; `--token` on loopback requires it there too.
 
 Every browser tab on the Viser server gets its own session (robot, 1 kHz loop, trial). The
-sessions and their loop run in processes of their own (app.live.loop_process; by default one
+sessions and their loop run in processes of their own (app.live.transport.loop_process; by default one
 per session: `--loop-processes`), which share no interpreter with the servers here. Trials go
 to DATA/pbsc.sqlite3. Ctrl-C (SIGINT) or SIGTERM stops it: sessions end (running trials
 'stopped') and every recorded sample is written before exit.
@@ -30,12 +30,12 @@ from urllib.parse import quote
 
 import uvicorn
 
-from app.live.api import create_app
-from app.live.feedback import WS_MAX_BYTES
-from app.live.loop_process import LoopConfig
-from app.live.remote import LoopProcesses, LoopRefused, RemoteManager
+from app.live.protocol.registry import Study
+from app.live.rest.app import create_app
+from app.live.rest.feedback import WS_MAX_BYTES
 from app.live.scheduler import format_cpus, keep_to_cpus, parse_cpus
-from app.live.study import Study
+from app.live.transport.loop_process import LoopConfig
+from app.live.transport.proxies import LoopProcesses, LoopRefused, RemoteManager
 from robot.model import ModelError
 from robot.robot import Robot
 
@@ -210,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
         # Imported here: `--no-viewer` runs without loading Viser. Started before REST, so that
         # everything is loaded before the first session freezes the heap
         # (app.live.scheduler.tune_interpreter).
-        from app.live.viewer import Viewer
+        from app.live.view.viewer import Viewer
 
         viewer = Viewer(manager, args.host, args.viser_port, feedback_url, study)
         viewer.start()

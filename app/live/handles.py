@@ -1,6 +1,6 @@
 """What the servers (REST, the feedback socket, the viewer, the study) use of the live sessions,
 wherever their loop runs: in this process (`Session`, `SessionManager`) or in a loop process
-(`RemoteSession`, `RemoteManager`, app.live.remote). The methods are Session's and
+(`RemoteSession`, `RemoteManager`, app.live.transport.proxies). The methods are Session's and
 SessionManager's, documented there."""
 
 from __future__ import annotations

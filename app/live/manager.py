@@ -22,16 +22,17 @@ from app.live.session import KINDS, Session, SessionError
 from app.live.watchdog import Watchdog
 from app.recording.recorder import Recorder
 from controller import LawParams, ParameterError
+from controller.errors import PbscError
 from controller.params import DT, MODES
 from robot.robot import Robot
 from robot.seam import Arm
 
 
-class ServerFull(RuntimeError):
+class ServerFull(PbscError, RuntimeError):
     """Every session slot is taken."""
 
 
-class SessionNotFound(KeyError):
+class SessionNotFound(PbscError, KeyError):
     """No session with that id (ended, or never created)."""
 
     def __str__(self) -> str:
@@ -49,7 +50,7 @@ S = TypeVar("S", bound=Closable)
 
 class SessionRegistry(Generic[S]):
     """The live sessions by id, of this process's manager or of the loop processes' proxy
-    (app.live.remote.RemoteManager)."""
+    (app.live.transport.proxies.RemoteManager)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()

@@ -75,7 +75,7 @@ class LoopScheduler:
     ) -> None:
         """The periods start `phase` s (0 <= phase < dt) after whole multiples of `dt` on the
         monotonic clock, which every process of the machine shares: loop processes given
-        phases spread over the period step in turn, not all at once (app.live.remote).
+        phases spread over the period step in turn, not all at once (app.live.transport.proxies).
 
         `on_fault` (a watchdog's trip, app.live.watchdog) is told, between two steps, of a
         stall, more than `stall_bound` s between the starts of two periods' steps (the time a

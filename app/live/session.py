@@ -1,9 +1,9 @@
 """A live session: one robot, its law and its trial, stepped at 1 kHz by a `LoopScheduler`.
 
-The API the viewer (app.live.viewer) and the REST server (app.live.api) use; it is kept stable
+The API the viewer (app.live.view.viewer) and the REST server (app.live.rest.app) use; it is kept stable
 (app.live.handles.SessionHandle). Sessions are made by a `SessionManager` (app.live.manager);
-under `pbsc demo` in a loop process (app.live.loop_process), where the servers reach them
-through `RemoteSession` (app.live.remote).
+under `pbsc demo` in a loop process (app.live.transport.loop_process), where the servers reach them
+through `RemoteSession` (app.live.transport.proxies).
 
     session.id: str; session.kind: "viewer" | "headless"; session.path: Path (the study's circle
         until set_path)
@@ -12,7 +12,7 @@ through `RemoteSession` (app.live.remote).
     session.release_handle()    # no force: the handle follows the EE
     session.set_mode(mode)      # "standalone" | "shared" | "impedance" (not during a trial)
     session.set_params(**changes)   # validated by LawParams (not during a trial)
-    session.set_path(path)      # a controller Path, e.g. from app.live.paths (not during a trial)
+    session.set_path(path)      # a controller Path, e.g. from app.loop.shapes (not during a trial)
     session.start_trial(volunteer_id, hand, loops=4) -> trial id   # hand dominant | non-dominant
     session.stop_trial()        # status 'stopped'; a trial also ends itself after TRIAL_LOOPS
     session.reset()             # robot home, law at rest, loop statistics from zero (stops a trial)
@@ -46,17 +46,18 @@ from typing import Any
 
 import numpy as np
 
-from app.live.paths import path_center
 from app.live.scheduler import LoopScheduler
 from app.live.snapshot import Snapshot
 from app.live.stats import LoopStats
 from app.live.trail import Trail
 from app.loop.person import Person, default_person
 from app.loop.samples import FACTOR_COLUMNS, SAMPLE_COLUMNS
+from app.loop.shapes import path_center
 from app.loop.station import ForearmSpring, Station, study_circle
 from app.loop.trial import HANDS, TRIAL_LOOPS, Trial
 from app.recording.recorder import Recorder
 from controller import LawParams, ParameterError, Path
+from controller.errors import PbscError
 from controller.params import DT, MODES
 from controller.vec import EPS, angle, norm
 from robot.seam import Arm
@@ -70,7 +71,7 @@ HANDLE_REACH = 0.3
 """Largest distance (m) of the hand handle from the path's centre."""
 
 
-class SessionError(ValueError):
+class SessionError(PbscError, ValueError):
     """A command that the session refuses in its current state; the message says why."""
 
 

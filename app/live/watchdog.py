@@ -4,7 +4,7 @@ stopped (`Arm.stop`), and it stays stopped until an explicit recover.
 Three faults trip it:
 - a step that raises (`LoopScheduler`);
 - the servers' process gone: the command pipe of the loop process closes, or it gets SIGTERM
-  (app.live.loop_process);
+  (app.live.transport.loop_process);
 - a loop stalled more than WATCHDOG_STALL between two steps (`LoopScheduler`), set by the loop
   process only for a real arm under a real-time kernel (FrankaParams.enforce_realtime): a
   simulated robot's time stands still with its loop, so a stall delays it but never runs it on

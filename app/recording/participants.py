@@ -1,5 +1,5 @@
 """The participants of a study, their protocol steps and answers, in the live app's database
-(tables of app.recording.study_schema).
+(tables of app.recording.protocol_schema).
 
 These rows are few (a handful per trial) and the experimenter waits for each: a second answer
 must be refused before it is confirmed, a withdrawal must be done before it is reported. So they
@@ -19,8 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path as FilePath
 from typing import TypeVar
 
-from app.recording.reader import read_rows
-from app.recording.study_schema import (
+from app.recording.protocol_schema import (
     INSERT_ANSWER,
     INSERT_PARTICIPANT,
     INSERT_PROTOCOL_TRIAL,
@@ -40,17 +39,19 @@ from app.recording.study_schema import (
     ProtocolTrialRow,
     WithdrawalRow,
 )
+from app.recording.reader import read_rows
+from controller.errors import PbscError
 
 R = TypeVar("R")
 BUSY_TIMEOUT_MS = 5000
 """How long (ms) a write waits for the writer process's transaction to end."""
 
 
-class StoreError(RuntimeError):
+class StoreError(PbscError, RuntimeError):
     """The study's tables cannot be read or written; the message names the file."""
 
 
-class AlreadyAnswered(ValueError):
+class AlreadyAnswered(PbscError, ValueError):
     """An item of the questionnaire has an answer already; the message names it."""
 
 

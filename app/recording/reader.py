@@ -20,14 +20,7 @@ from typing import TypeVar
 import numpy as np
 
 from app.loop.samples import SAMPLE_COLUMNS
-from app.recording.schema import (
-    COUNT_SAMPLES,
-    SELECT_SAMPLES,
-    SELECT_TRIAL,
-    SELECT_TRIALS,
-    TrialRow,
-)
-from app.recording.study_schema import (
+from app.recording.protocol_schema import (
     HAS_TABLE,
     SELECT_ANSWERS,
     SELECT_PARTICIPANTS,
@@ -38,12 +31,20 @@ from app.recording.study_schema import (
     ProtocolTrialRow,
     WithdrawalRow,
 )
+from app.recording.schema import (
+    COUNT_SAMPLES,
+    SELECT_SAMPLES,
+    SELECT_TRIAL,
+    SELECT_TRIALS,
+    TrialRow,
+)
+from controller.errors import PbscError
 
 _MAX_FLOAT = repr(sys.float_info.max)
 R = TypeVar("R")
 
 
-class ReadError(Exception):
+class ReadError(PbscError):
     """The database at `path` cannot be read; `reason` is SQLite's."""
 
     def __init__(self, path: str | FilePath, reason: Exception) -> None:
@@ -83,7 +84,7 @@ def read_rows(
     db: sqlite3.Connection, table: str, sql: str, row: Callable[..., R], *params: object
 ) -> list[R]:
     """`sql`'s rows as `row` records; none if `table` does not exist (a database without
-    participants has no study tables, app.recording.study_schema)."""
+    participants has no study tables, app.recording.protocol_schema)."""
     if db.execute(HAS_TABLE, (table,)).fetchone() is None:
         return []
     return [row(*values) for values in db.execute(sql, params)]

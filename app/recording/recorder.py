@@ -58,6 +58,7 @@ from app.recording.schema import (
     TrialRow,
 )
 from controller import Path, path_from_dict
+from controller.errors import PbscError
 from controller.metrics import trial_metrics
 
 WRITER_NICE = 10
@@ -66,7 +67,7 @@ WRITER_START_TIMEOUT = 30.0
 """Wall time (s) a new recorder waits for its writer process to be up."""
 
 
-class RecordingUnavailable(RuntimeError):
+class RecordingUnavailable(PbscError, RuntimeError):
     """The database cannot be read (recording is off); the message says why."""
 
 
@@ -95,7 +96,7 @@ def metrics_of(rows: np.ndarray, path: Path) -> dict[str, Any] | None:
 class RecordedTrials:
     """The read side of the database at `db_path`: what the servers read back, whether the
     writing happens in this process's `Recorder` or in the loop processes'
-    (app.live.remote.RemoteRecorder). `ok` and `message` say whether trials are recorded and
+    (app.live.transport.proxies.RemoteRecorder). `ok` and `message` say whether trials are recorded and
     where to, or why not; reads raise RecordingUnavailable while not `ok`."""
 
     db_path: FilePath | None
@@ -143,7 +144,7 @@ class RecordedTrials:
 
 class TrialIds:
     """The trial ids to hand out: one sequence for every recorder of a database, in whatever
-    process. `pbsc demo` runs its sessions in several loop processes (app.live.remote), each
+    process. `pbsc demo` runs its sessions in several loop processes (app.live.transport.proxies), each
     with its recorder and writer process; their trials take ids from this one counter (shared
     memory, passed to each process at its start), so ids stay unique and in order of start."""
 

@@ -11,9 +11,10 @@ import pathlib
 
 from app.loop.trial import HANDS, TRIAL_LOOPS
 from app.recording.reader import Reader, ReadError
-from app.study.protocol import TrialRecord, record_from_rows
-from app.study.protocol_analysis import ProtocolData, from_database
+from app.study.order_effects import ProtocolData, from_database
+from app.study.trials import TrialRecord, record_from_rows
 from controller import LawParams, path_from_dict
+from controller.errors import PbscError
 from controller.metrics import MetricParams
 from controller.params import MODES
 
@@ -21,7 +22,7 @@ Cell = tuple[str, str, str]
 """(volunteer id, hand, mode): one cell of the study's design."""
 
 
-class DatabaseError(ValueError):
+class DatabaseError(PbscError, ValueError):
     """The live app's SQLite file cannot be read as expected; the message names file and table."""
 
 
@@ -45,7 +46,7 @@ def load_db(file: str | pathlib.Path) -> tuple[list[TrialRecord], list[str]]:
 
 def load_protocol(file: str | pathlib.Path) -> ProtocolData | None:
     """The protocol's participants, order and answers in the live app's SQLite file, None if
-    it has no participants (app.study.protocol_analysis)."""
+    it has no participants (app.study.order_effects)."""
     try:
         with Reader(pathlib.Path(file)) as db:
             return from_database(db)

@@ -2,7 +2,7 @@
 `pbsc study` and `pbsc sweep`.
 
 Every trial is fully described by its `TrialSpec` (seeded, its law's parameters with it) and
-each thread runs it on its own robot (`app.study.protocol.thread_robot`), so a trial's record is
+each thread runs it on its own robot (`app.study.trials.thread_robot`), so a trial's record is
 the same whichever way, in whichever order and on whichever thread it runs. `Engine.stream`
 yields records as they finish, so a caller can write each to disk and let it go.
 """
@@ -13,14 +13,15 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from app.study.protocol import TrialRecord, TrialSpec, run_trial
+from app.study.trials import TrialRecord, TrialSpec, run_trial
+from controller.errors import PbscError
 
 CONNECT_TIMEOUT = 10.0
 """Seconds a Dask scheduler has to answer before the engine gives up on it."""
 MAX_JOBS = 256
 
 
-class EngineError(RuntimeError):
+class EngineError(PbscError, RuntimeError):
     """The engine cannot run: bad --jobs, or a Dask scheduler that does not answer."""
 
 

@@ -13,7 +13,7 @@ are drawn from the named population `draw` (default "paper") with `seed` (defaul
 other key is refused.
 
 A cell is one point of the grid's product, run as the full protocol. Every cell sees the same
-volunteers and the same trial seeds (`app.study.protocol.trial_seed` has no cell in it), so two
+volunteers and the same trial seeds (`app.study.trials.trial_seed` has no cell in it), so two
 cells differ only by their swept values. A study is the one cell of the empty grid.
 """
 
@@ -27,7 +27,8 @@ from typing import Any
 
 from app.loop.person import PersonParams
 from app.study.population import POPULATIONS, VolunteerSpec, draw_population, read_json
-from app.study.protocol import TrialSpec, study_specs
+from app.study.trials import TrialSpec, study_specs
+from controller.errors import PbscError
 from controller.params import LawParams, ParameterError, RangedParams
 
 LAW_PREFIX, PERSON_PREFIX = "law.", "person."
@@ -36,7 +37,7 @@ share field names (damping, duration)."""
 _KEYS = ("volunteers", "seed", "draw", "params", "population")
 
 
-class GridError(ValueError):
+class GridError(PbscError, ValueError):
     """A grid file is unreadable or malformed; the message names the file and the key."""
 
 

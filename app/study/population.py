@@ -24,6 +24,7 @@ import numpy as np
 
 from app.loop.person import PersonParams, non_dominant
 from app.loop.trial import HANDS
+from controller.errors import PbscError
 from controller.params import ParameterError
 
 
@@ -82,7 +83,7 @@ POPULATIONS = {
 """The populations `draw_population` knows, by name."""
 
 
-class PopulationError(ValueError):
+class PopulationError(PbscError, ValueError):
     """A population file is unreadable or malformed; the message names the file and the key."""
 
 

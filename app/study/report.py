@@ -22,13 +22,13 @@ import numpy as np
 import pandas as pd
 
 from app.loop.trial import HANDS
-from app.study.protocol_analysis import ProtocolData, analyse
-from app.study.protocol_analysis import blocks as protocol_blocks
+from app.study.order_effects import ProtocolData, analyse
+from app.study.order_effects import blocks as protocol_blocks
 from app.study.statistics import HypothesisTest, hypothesis_tests, mode_summary, trials_frame
 from controller.params import MODES
 
 if TYPE_CHECKING:
-    from app.study.protocol import TrialRecord
+    from app.study.trials import TrialRecord
 
 CONDITIONS = {
     ("dominant", "standalone"): "DA", ("dominant", "shared"): "DS",
@@ -215,7 +215,7 @@ def write_report(
 ) -> dict[str, Any]:
     """Write trials.csv, summary.json, the figures and report.md / report.html into `out`;
     return the summary. With `protocol`, the report adds its order effects and questionnaire
-    (app.study.protocol_analysis)."""
+    (app.study.order_effects)."""
     problems = problems or []
     frame = trials_frame(records)
     frame.to_csv(out / "trials.csv", index=False)

@@ -24,7 +24,7 @@ from app.loop.trial import HANDS
 from controller.params import MODES, Mode
 
 if TYPE_CHECKING:
-    from app.study.protocol import TrialRecord
+    from app.study.trials import TrialRecord
 
 PAPER_TABLE1 = {"H1": 0.0143, "H2": 0.0423, "H3": 0.848, "H3'": 0.0421, "H4": 0.0347, "H5": 0.0395}
 """The paper's ANOVA p-values (Table 1)."""

@@ -47,6 +47,7 @@ from websockets.asyncio.client import connect
 from app.live.demo import DB_NAME, split_cpus
 from app.loop.trial import HANDS
 from app.recording.reader import Reader
+from controller.errors import PbscError
 from controller.params import MODES
 
 RTF_TARGET = 0.99
@@ -74,7 +75,7 @@ STOP_TIMEOUT = 30.0
 """Wall time (s) allowed for the server to write everything and exit after SIGTERM."""
 
 
-class SoakError(RuntimeError):
+class SoakError(PbscError, RuntimeError):
     """The soak could not run (the server did not start, a request failed); says why."""
 
 

@@ -1,5 +1,5 @@
 """The order and the blinding of a participant's six conditions (2 hands x 3 modes), the same
-for people in the browser (app.live.protocol) and for simulated volunteers (`pbsc study
+for people in the browser (app.live.protocol.run) and for simulated volunteers (`pbsc study
 --protocol latin`).
 
 Modes follow a balanced Latin square (Williams 1949): for an odd number of modes it takes the

@@ -30,11 +30,11 @@ import viser.uplot as uplot
 
 from app.live.handles import SessionHandle, Sessions
 from app.live.manager import ServerFull
-from app.live.paths import SHAPES, shaped_path, spec_path
-from app.live.scene import ARROWS, SessionScene
+from app.live.protocol.registry import Study
 from app.live.snapshot import Snapshot
-from app.live.study import Study
-from app.live.study_panel import StudyPanel
+from app.live.view.experimenter import StudyPanel
+from app.live.view.scene import ARROWS, SessionScene
+from app.loop.shapes import SHAPES, shaped_path, spec_path
 from app.loop.trial import HANDS, TRIAL_LOOPS
 from controller import LawParams, ParameterError, Path
 from controller.params import MODES

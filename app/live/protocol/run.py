@@ -1,5 +1,5 @@
 """One participant's protocol on one live session: six trials in their counterbalanced order
-(app.study.counterbalance), a comfort rating after each, a rest between them, and the end
+(app.loop.conditions), a comfort rating after each, a rest between them, and the end
 questionnaire; the experimenter can pause, repeat the last trial, or abort.
 
     ready --start--> running --(trial ends)--> rating --answer--> rest --(countdown)--> ready
@@ -25,9 +25,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from app.live.handles import SessionHandle
+from app.loop.conditions import CONDITIONS, LABELS, Assignment, Condition
 from app.recording.participants import ParticipantStore
-from app.recording.study_schema import ParticipantRow, ProtocolTrialRow
-from app.study.counterbalance import CONDITIONS, LABELS, Assignment, Condition
+from app.recording.protocol_schema import ParticipantRow, ProtocolTrialRow
+from controller.errors import PbscError
 
 STEPS = ("ready", "running", "rating", "rest", "final", "done", "aborted")
 """Where a protocol is (see the module's diagram)."""
@@ -45,7 +46,7 @@ TLX_SCALES = (
 TLX_RANGE = (0.0, 100.0)
 
 
-class ProtocolError(ValueError):
+class ProtocolError(PbscError, ValueError):
     """A step the protocol refuses in its current state; the message says why."""
 
 
@@ -53,7 +54,7 @@ class TrialOutOfOrder(ProtocolError):
     """A trial started at another position than the next one."""
 
 
-class InvalidAnswer(ValueError):
+class InvalidAnswer(PbscError, ValueError):
     """An answer out of its range or missing; the message names the item, the value and the
     range."""
 

@@ -1,4 +1,4 @@
-"""The servers' side of the loop processes (app.live.loop_process): `LoopProcesses` starts them
+"""The servers' side of the loop processes (app.live.transport.loop_process): `LoopProcesses` starts them
 and `LoopProcess` talks to one; `RemoteManager`, `RemoteSession` and `RemoteRecorder` offer the
 API of SessionManager, Session and the Recorder's reads (app.live.handles), so the servers do
 not know where the loop runs.
@@ -32,8 +32,11 @@ from typing import Any
 
 import numpy as np
 
-from app.live import loop_process
-from app.live.commands import (
+from app.live.manager import SessionNotFound, SessionRegistry
+from app.live.snapshot import Snapshot
+from app.live.transport import loop_process
+from app.live.transport.loop_process import LoopConfig
+from app.live.transport.messages import (
     CloseAll,
     CloseSession,
     Command,
@@ -58,13 +61,11 @@ from app.live.commands import (
     StartTrial,
     StopTrial,
 )
-from app.live.loop_process import LoopConfig
-from app.live.manager import SessionNotFound, SessionRegistry
-from app.live.paths import path_center
-from app.live.snapshot import Snapshot
+from app.loop.shapes import path_center
 from app.loop.trial import TRIAL_LOOPS
 from app.recording.recorder import RecordedTrials, TrialIds
 from controller import LawParams, Path
+from controller.errors import PbscError
 from controller.params import DT
 
 log = logging.getLogger(__name__)
@@ -76,11 +77,11 @@ SHUTDOWN_TIMEOUT = 30.0
 """Wall time (s) the servers wait for a loop process to end its sessions and exit."""
 
 
-class LoopRefused(RuntimeError):
+class LoopRefused(PbscError, RuntimeError):
     """A loop process could not start; the message says why, on one line."""
 
 
-class LoopGone(RuntimeError):
+class LoopGone(PbscError, RuntimeError):
     """The loop process has ended: no session can be commanded."""
 
 

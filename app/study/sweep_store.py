@@ -23,10 +23,12 @@ from typing import Any
 
 import pandas as pd
 
+from controller.errors import PbscError
+
 PART_SUFFIX = ".parquet"
 
 
-class StoreError(ValueError):
+class StoreError(PbscError, ValueError):
     """The folder holds a different sweep."""
 
 

@@ -17,13 +17,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy import stats
 
+from app.loop.conditions import CONDITIONS, LABELS, assign, assignment_from_json
 from app.recording.reader import Reader
-from app.study.counterbalance import CONDITIONS, LABELS, assign, assignment_from_json
 from controller.params import MODES
 
 if TYPE_CHECKING:
-    from app.study.protocol import TrialRecord
     from app.study.report import Block
+    from app.study.trials import TrialRecord
 
 ORDER_METRIC = "eta_exec"
 """The metric whose order effects are reported: the executed motion's performance."""

@@ -14,8 +14,8 @@ from typing import TypeVar
 import viser
 
 from app.live.handles import SessionHandle
-from app.live.protocol import ExperimenterView, ProtocolRun
-from app.live.study import REST_SECONDS, NoProtocol, Study
+from app.live.protocol.registry import REST_SECONDS, NoProtocol, Study
+from app.live.protocol.run import ExperimenterView, ProtocolRun
 from app.loop.trial import TRIAL_LOOPS
 from app.recording.recorder import RecordingUnavailable
 
@@ -54,7 +54,7 @@ class StudyPanel:
                 int(self.loops.value), float(self.rest.value)))  # fmt: skip
             if row is not None:
                 # viser's setter of `value` is defined apart from its getter, which mypy reads
-                # as a read-only property (as app.live.viewer._set_value says).
+                # as a read-only property (as app.live.view.viewer._set_value says).
                 self.participant.value = row.id  # type: ignore[misc]
                 self.notify_ok("New participant", f"participant {row.id} created")
 

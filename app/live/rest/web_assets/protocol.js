@@ -1,4 +1,4 @@
-// The participant's side of a study protocol on the feedback page (app/live/protocol.py): the
+// The participant's side of a study protocol on the feedback page (app/live/protocol/run.py): the
 // step ("trial 3 of 6 - use your non-dominant hand - trace clockwise"), the start button, the
 // comfort rating after each trial, the rest countdown, the end questionnaire (a ranking of the
 // labels and NASA-TLX raw per label) and "done". It polls the participant's view, which names

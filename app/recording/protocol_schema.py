@@ -35,7 +35,7 @@ class ParticipantRow(NamedTuple):
     created_at: float
     """Unix time (s) of the creation."""
     seed: int
-    """The study seed their order and labels were drawn from (app.study.counterbalance)."""
+    """The study seed their order and labels were drawn from (app.loop.conditions)."""
     loops: int
     """Loops per trial of their protocol (the first is training)."""
     rest: float

@@ -1,7 +1,7 @@
-"""The protocol between the servers and the loop process (app.live.loop_process): one record
+"""The protocol between the servers and the loop process (app.live.transport.loop_process): one record
 per command, the replies, and what the loop process publishes without being asked.
 
-The servers' side (app.live.remote) sends a command and waits for its reply: `Done` with the
+The servers' side (app.live.transport.proxies) sends a command and waits for its reply: `Done` with the
 command's value and the session's snapshot right after it (so that a state read after a command
 shows the command), or `Failed` with the domain exception the command raised in the loop
 process (SessionError, ParameterError, ServerFull, SessionNotFound ...), raised again on the

@@ -1,13 +1,13 @@
 """The loop process: the live sessions and their 1 kHz loop, out of the servers' interpreter.
 
-`pbsc demo` starts one or more (app.live.remote.LoopProcesses), each with a `LoopConfig`. In
+`pbsc demo` starts one or more (app.live.transport.proxies.LoopProcesses), each with a `LoopConfig`. In
 each run a `SessionManager` with its `LoopScheduler` (its thread at real-time priority where
 permitted), its sessions' robots, laws and trials, and the `Recorder` that feeds its writer
 process; so no GIL is shared with Viser or FastAPI, whose requests, frames and garbage
 collections used to delay the loop's steps, nor with the other loop processes' sessions
 (docs/soak.md). Its threads:
 
-- the main thread runs the servers' commands (app.live.commands), one at a time, in order;
+- the main thread runs the servers' commands (app.live.transport.messages), one at a time, in order;
 - the loop thread steps the sessions;
 - the publisher sends, every PUBLISH_PERIOD, the snapshots built since its last send, so the
   views read them without a round trip (the loop thread never waits on the pipe);
@@ -38,11 +38,20 @@ from multiprocessing.connection import Connection
 from pathlib import Path as FilePath
 from typing import TYPE_CHECKING
 
-from app.live.commands import Command, Done, Failed, Published, Refused, Reply, Shutdown, Started
 from app.live.manager import ServerFull, SessionManager
 from app.live.scheduler import HELPER_PRIORITY, keep_to_cpus, raise_priority
 from app.live.session import PUBLISH_PERIOD
 from app.live.snapshot import Snapshot
+from app.live.transport.messages import (
+    Command,
+    Done,
+    Failed,
+    Published,
+    Refused,
+    Reply,
+    Shutdown,
+    Started,
+)
 from app.live.watchdog import WATCHDOG_STALL
 from app.recording.recorder import Recorder, RecordingUnavailable, TrialIds
 from robot.seam import Arm
@@ -53,7 +62,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 DOMAIN_ERRORS = (ValueError, KeyError, ServerFull, RecordingUnavailable)
-"""The refusals a command may meet (the REST status codes of app.live.api): sent back without
+"""The refusals a command may meet (the REST status codes of app.live.rest.app): sent back without
 a log; anything else is logged here, where its traceback is."""
 
 

@@ -1,5 +1,5 @@
 """The feedback display's WebSocket, `/ws/sessions/{id}` (the study's screen,
-app/live/web_assets/feedback.html).
+app/live/rest/web_assets/feedback.html).
 
 It sends a `hello` message (the path, the trail, the handle's reach) and then a `state` message
 (`seq` and the snapshot fields WS_KEYS) every WS_PERIOD, and a `path` message whenever the
@@ -26,6 +26,7 @@ from app.live.handles import SessionHandle, Sessions
 from app.live.manager import SessionNotFound
 from app.live.session import HANDLE_REACH, SessionError
 from app.live.snapshot import jsonable, snapshot_fields, to_json
+from controller.errors import PbscError
 
 WS_PERIOD = 0.02
 """Seconds between two state messages on the feedback WebSocket (50 Hz)."""
@@ -108,7 +109,7 @@ async def _send_states(websocket: WebSocket, session: SessionHandle) -> None:
         pass
 
 
-class BadMessage(ValueError):
+class BadMessage(PbscError, ValueError):
     """A message from the feedback page that is refused; the text says why, naming the field."""
 
 

@@ -14,17 +14,8 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
-from app.live.api import Problem
 from app.live.handles import Sessions
-from app.live.protocol import (
-    COMFORT_RANGE,
-    TLX_SCALES,
-    InvalidAnswer,
-    ProtocolError,
-    ProtocolRun,
-    TrialOutOfOrder,
-)
-from app.live.study import (
+from app.live.protocol.registry import (
     REST_SECONDS,
     InvalidRequest,
     NoProtocol,
@@ -32,9 +23,18 @@ from app.live.study import (
     ParticipantWithdrawn,
     Study,
 )
+from app.live.protocol.run import (
+    COMFORT_RANGE,
+    TLX_SCALES,
+    InvalidAnswer,
+    ProtocolError,
+    ProtocolRun,
+    TrialOutOfOrder,
+)
+from app.live.rest.app import Problem
 from app.loop.trial import TRIAL_LOOPS
 from app.recording.participants import AlreadyAnswered, StoreError
-from app.recording.study_schema import ParticipantRow
+from app.recording.protocol_schema import ParticipantRow
 
 STUDY_REFUSALS: dict[type[Exception], int] = {
     ParticipantNotFound: 404,
@@ -47,7 +47,7 @@ STUDY_REFUSALS: dict[type[Exception], int] = {
     InvalidRequest: 422,
     StoreError: 503,
 }
-"""Status code of each of the study's errors (added to app.live.api's REFUSALS)."""
+"""Status code of each of the study's errors (added to app.live.rest.app's REFUSALS)."""
 PROBLEMS = {
     404: "no such participant, session, or protocol on the session",
     409: "refused in the protocol's state (out of order, answered already, a trial running)",

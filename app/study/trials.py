@@ -255,7 +255,7 @@ def run(args: argparse.Namespace) -> int:
     from app.study.database import DatabaseError, load_db, load_protocol
     from app.study.engine import Engine, EngineError, collect
     from app.study.grid import Grid, cell_specs
-    from app.study.protocol_analysis import simulated_protocol
+    from app.study.order_effects import simulated_protocol
     from app.study.report import write_report
 
     out = pathlib.Path(args.out)

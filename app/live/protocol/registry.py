@@ -1,6 +1,6 @@
 """The study of one live server: its participants (app.recording.participants) and the protocol
-running on each session (app.live.protocol), for the REST routes (app.live.participants) and
-the Viser GUI (app.live.study_panel).
+running on each session (app.live.protocol.run), for the REST routes (app.live.rest.participants) and
+the Viser GUI (app.live.view.experimenter).
 
     study = Study(recorder, seed=0)
     row = study.create_participant()          # the next numerical id; no name
@@ -20,18 +20,19 @@ import zipfile
 from typing import Any
 
 from app.live.handles import SessionHandle
-from app.live.protocol import ProtocolError, ProtocolRun
+from app.live.protocol.run import ProtocolError, ProtocolRun
+from app.loop.conditions import assign, assignment_from_json
 from app.loop.trial import TRIAL_LOOPS
 from app.recording.participants import ParticipantStore, StoreError
+from app.recording.protocol_schema import AnswerRow, ParticipantRow, WithdrawalRow
 from app.recording.recorder import RecordedTrials, RecordingUnavailable
-from app.recording.study_schema import AnswerRow, ParticipantRow, WithdrawalRow
-from app.study.counterbalance import assign, assignment_from_json
+from controller.errors import PbscError
 
 REST_SECONDS = 30.0
 """Default rest between two trials (s)."""
 
 
-class ParticipantNotFound(KeyError):
+class ParticipantNotFound(PbscError, KeyError):
     """No participant with that id."""
 
     def __str__(self) -> str:
@@ -42,11 +43,11 @@ class ParticipantWithdrawn(ProtocolError):
     """The participant was withdrawn: nothing of theirs is left to read or run."""
 
 
-class InvalidRequest(ValueError):
+class InvalidRequest(PbscError, ValueError):
     """A study request's argument out of its range; the message names it."""
 
 
-class NoProtocol(KeyError):
+class NoProtocol(PbscError, KeyError):
     """No protocol on that session."""
 
     def __str__(self) -> str:

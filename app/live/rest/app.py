@@ -1,5 +1,5 @@
 """The FastAPI server: REST over the live sessions and the recorded trials, the feedback page
-and its WebSocket (app.live.feedback).
+and its WebSocket (app.live.rest.feedback).
 
 REST (documented at /docs): sessions (`/api/sessions`, one's state, mode, parameters, path,
 handle, trial, autopilot, recover, reset, delete) and trials (`/api/trials`, one's metadata and
@@ -14,8 +14,8 @@ The routes take their session from the dependency `SessionFor` (the session or 4
 
 Access: with a `token`, every request but the static assets and the API docs must carry it
 (`Authorization: Bearer TOKEN` or `?token=TOKEN`), else 401, a WebSocket handshake included
-(app.live.guard.TokenGuard). No request parameter reaches a filesystem path: the page and the
-assets are served from the fixed folder app/live/web_assets/ (Starlette's StaticFiles refuses
+(app.live.rest.guard.TokenGuard). No request parameter reaches a filesystem path: the page and the
+assets are served from the fixed folder app/live/rest/web_assets/ (Starlette's StaticFiles refuses
 paths out of it), session ids are only looked up in the manager and trial ids are integers.
 """
 
@@ -41,21 +41,21 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app import __version__
-from app.live import feedback
-from app.live.guard import TokenGuard
 from app.live.handles import SessionHandle, Sessions
 from app.live.manager import ServerFull, SessionNotFound
-from app.live.paths import Shape, points_path, shaped_path
+from app.live.protocol.registry import Study
+from app.live.rest import feedback
+from app.live.rest.guard import TokenGuard
 from app.live.session import HANDLE_REACH, InvalidInput, SessionError
 from app.live.snapshot import SNAPSHOT_FIELDS, Snapshot, field_docs, json_types, to_json
-from app.live.study import Study
+from app.loop.shapes import Shape, points_path, shaped_path
 from app.loop.trial import Hand
 from app.recording.export import parquet_bytes, samples_table
 from app.recording.recorder import RecordedTrials, RecordingUnavailable
 from controller import LawParams, ParameterError
 from controller.params import Mode
 
-WEB_ASSETS = FilePath(str(resources.files("app.live") / "web_assets"))
+WEB_ASSETS = FilePath(str(resources.files("app.live.rest") / "web_assets"))
 """The feedback page's folder, package data of app.live (found in a wheel install as in a
 checkout; a real folder, since StaticFiles serves from one)."""
 REFUSALS: dict[type[Exception], int] = {
@@ -117,7 +117,7 @@ class HandleBody(Body):
 
 class PathBody(Body):
     """The path to trace from now on: a built-in shape, or a closed polyline of points (at least
-    3, each within app.live.paths.PATH_REACH of the EE's home, horizontal unless three_d);
+    3, each within app.loop.shapes.PATH_REACH of the EE's home, horizontal unless three_d);
     exactly one of the two."""
 
     shape: Shape | None = Field(default=None, description="a built-in path")
@@ -497,8 +497,8 @@ def create_app(
     but the assets and the docs must carry it (`TokenGuard`); `study`: the participants and
     protocols (None: a study of its own on `recorder`)."""
     # Here, not at the top: the study's routes use this module's Problem.
-    from app.live.participants import STUDY_REFUSALS
-    from app.live.participants import router as study_routes
+    from app.live.rest.participants import STUDY_REFUSALS
+    from app.live.rest.participants import router as study_routes
 
     app = FastAPI(
         title="pbsc live",
