@@ -251,6 +251,17 @@ class Polyline(Path):
         return {"type": "polyline", "points": self.points.tolist(), "closed": self.closed}
 
 
+STUDY_RADIUS = 0.05
+"""Radius of the study's circle (m): the paper's 5 cm reference circle."""
+
+
+def study_circle(start: np.ndarray) -> Circle:
+    """The study's path: a STUDY_RADIUS circle in the horizontal plane, traversed clockwise,
+    through `start` (m, (3,); the EE's home position), at angle 0 from its centre."""
+    start = np.asarray(start, dtype=float)
+    return Circle(start - np.array([STUDY_RADIUS, 0.0, 0.0]), STUDY_RADIUS, clockwise=True)
+
+
 def path_from_dict(spec: dict[str, Any]) -> Path:
     """A path from its JSON form (see `Circle.as_dict`, `Polyline.as_dict`)."""
     if not isinstance(spec, dict):

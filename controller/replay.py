@@ -26,14 +26,13 @@ import numpy as np
 from controller.errors import PbscError
 from controller.law import make_law
 from controller.params import MODES, LawParams, ParameterError
-from controller.paths import Circle, Path, path_from_dict
+from controller.paths import Path, path_from_dict, study_circle
 
 INPUT_COLUMNS = ("t", "x", "y", "z", "fx", "fy", "fz")
 OUTPUT_COLUMNS = (
     "t", "vhx", "vhy", "vhz", "vrx", "vry", "vrz", "vsx", "vsy", "vsz",
     "eta_h", "eta_r", "eta_s", "xdx", "xdy", "xdz",
 )  # fmt: skip
-STUDY_RADIUS = 0.05
 
 
 class ReplayError(PbscError):
@@ -133,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
             path = (
                 path_from_dict(spec)
                 if spec is not None
-                else Circle(trace[0, 1:4] - (STUDY_RADIUS, 0.0, 0.0), STUDY_RADIUS)
+                else study_circle(trace[0, 1:4])
             )
         except ParameterError as error:
             raise ReplayError(f"{args.params or args.input}: {error}") from None

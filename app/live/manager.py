@@ -18,25 +18,14 @@ import threading
 from typing import Generic, Protocol, TypeVar
 
 from app.live.scheduler import LoopScheduler, tune_interpreter
-from app.live.session import KINDS, Session, SessionError
+from app.live.session import KINDS, Session
+from app.live.session_api import ServerFull, SessionError, SessionNotFound
 from app.live.watchdog import Watchdog
 from app.recording.recorder import Recorder
 from controller import LawParams, ParameterError
-from controller.errors import PbscError
 from controller.params import DT, MODES
 from robot.robot import Robot
 from robot.seam import Arm
-
-
-class ServerFull(PbscError, RuntimeError):
-    """Every session slot is taken."""
-
-
-class SessionNotFound(PbscError, KeyError):
-    """No session with that id (ended, or never created)."""
-
-    def __str__(self) -> str:
-        return str(self.args[0]) if self.args else "session not found"
 
 
 class Closable(Protocol):

@@ -1,7 +1,7 @@
 """A live session: one robot, its law and its trial, stepped at 1 kHz by a `LoopScheduler`.
 
 The API the viewer (app.live.view.viewer) and the REST server (app.live.rest.app) use; it is kept stable
-(app.live.handles.SessionHandle). Sessions are made by a `SessionManager` (app.live.manager);
+(app.live.session_api.SessionHandle). Sessions are made by a `SessionManager` (app.live.manager);
 under `pbsc demo` in a loop process (app.live.transport.loop_process), where the servers reach them
 through `RemoteSession` (app.live.transport.proxies).
 
@@ -47,18 +47,19 @@ from typing import Any
 import numpy as np
 
 from app.live.scheduler import LoopScheduler
+from app.live.session_api import HANDLE_REACH, InvalidInput, SessionError
 from app.live.snapshot import Snapshot
 from app.live.stats import LoopStats
 from app.live.trail import Trail
 from app.loop.person import Person, default_person
 from app.loop.samples import FACTOR_COLUMNS, SAMPLE_COLUMNS
 from app.loop.shapes import path_center
-from app.loop.station import ForearmSpring, Station, study_circle
+from app.loop.station import ForearmSpring, Station
 from app.loop.trial import HANDS, TRIAL_LOOPS, Trial
 from app.recording.recorder import Recorder
 from controller import LawParams, ParameterError, Path
-from controller.errors import PbscError
 from controller.params import DT, MODES
+from controller.paths import study_circle
 from controller.vec import EPS, angle, norm
 from robot.seam import Arm
 
@@ -67,18 +68,6 @@ FLUSH_STEPS = 100
 """Rows handed to the recorder at a time (0.1 s at 1 kHz)."""
 PUBLISH_PERIOD = 0.015
 """Wall time (s) between two snapshots."""
-HANDLE_REACH = 0.3
-"""Largest distance (m) of the hand handle from the path's centre."""
-
-
-class SessionError(PbscError, ValueError):
-    """A command that the session refuses in its current state; the message says why."""
-
-
-class InvalidInput(SessionError):
-    """A command's argument of the wrong shape or out of its range; the message names it."""
-
-
 class Session:
     """One robot, its law, its trial, stepped at 1 kHz by a `LoopScheduler`: the commands
     (any thread) and the trial's state machine (idle, running, then completed or stopped)."""
@@ -104,7 +93,7 @@ class Session:
         self.kind = kind
         self.recorder = recorder
         self.spring = spring or ForearmSpring()
-        self.path: Path = study_circle(robot)
+        self.path: Path = study_circle(robot.ee_home)
         self.center = self.path.center
         """Centre of the path's bounding box (m, (3,)): the handle's reach is measured from it."""
         self.station = Station(robot, mode, params, self.path)

@@ -18,13 +18,11 @@ from typing import Any, Literal, get_args
 import numpy as np
 
 from controller import ParameterError, Path, Polyline
-from controller.paths import Circle
+from controller.paths import Circle, study_circle
 
 Shape = Literal["circle", "square", "figure-eight"]
 """The built-in paths."""
 SHAPES: tuple[Shape, ...] = get_args(Shape)
-CIRCLE_RADIUS = 0.05
-"""The study's circle (m)."""
 SQUARE_SIDE = 0.08
 """Side of the square (m): about the circle's length (0.32 m against 0.31 m)."""
 EIGHT_SIZE = (0.12, 0.06)
@@ -44,7 +42,7 @@ def shaped_path(shape: str, home: np.ndarray) -> Path:
     """The built-in `shape` (one of SHAPES) through the EE's home position `home` (m, (3,))."""
     home = np.asarray(home, dtype=float)
     if shape == "circle":
-        return Circle(home - np.array([CIRCLE_RADIUS, 0.0, 0.0]), CIRCLE_RADIUS, clockwise=True)
+        return study_circle(home)
     if shape == "square":
         h = SQUARE_SIDE / 2.0
         corners = [(0.0, 0.0), (0.0, -h), (-2 * h, -h), (-2 * h, h), (0.0, h)]

@@ -16,17 +16,10 @@ import numpy as np
 
 from app.loop.samples import COLUMN, FACTOR_COLUMNS, SAMPLE_SCALARS, SAMPLE_VECTORS, vector_columns
 from controller import Command, LawParams, Path, make_law
-from controller.paths import Circle
+from controller.paths import study_circle
 
 if TYPE_CHECKING:  # a type only: importing the station does not load MuJoCo
     from robot.seam import Arm
-
-
-def study_circle(robot: Arm, radius: float = 0.05) -> Circle:
-    """The study's path: a 5 cm circle in the horizontal plane, traversed clockwise, through the
-    EE's home position (its start, at angle 0 from the centre)."""
-    home = robot.ee_home
-    return Circle(home - np.array([radius, 0.0, 0.0]), radius, clockwise=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,7 +48,7 @@ class Station:
     ) -> None:
         self.robot = robot
         self.params = params or LawParams()
-        self.path = path or study_circle(robot)
+        self.path = path or study_circle(robot.ee_home)
         self.law = make_law(mode, self.params, self.path)
         self.t = 0.0
         self.state = robot.sense()

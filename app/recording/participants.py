@@ -17,7 +17,6 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path as FilePath
-from typing import TypeVar
 
 from app.recording.protocol_schema import (
     INSERT_ANSWER,
@@ -39,15 +38,14 @@ from app.recording.protocol_schema import (
     ProtocolTrialRow,
     WithdrawalRow,
 )
-from app.recording.reader import read_rows
+from app.recording.reader import Row, read_rows
 from controller.errors import PbscError
 
-R = TypeVar("R")
 BUSY_TIMEOUT_MS = 5000
 """How long (ms) a write waits for the writer process's transaction to end."""
 
 
-class StoreError(PbscError, RuntimeError):
+class ParticipantStoreError(PbscError, RuntimeError):
     """The study's tables cannot be read or written; the message names the file."""
 
 
@@ -67,7 +65,7 @@ class ParticipantStore:
                 timeout=BUSY_TIMEOUT_MS / 1000,
             )  # fmt: skip
         except sqlite3.Error as error:
-            raise StoreError(f"cannot open {self.db_path}: {error}") from None
+            raise ParticipantStoreError(f"cannot open {self.db_path}: {error}") from None
         self._created = False
 
     def close(self) -> None:
@@ -139,7 +137,7 @@ class ParticipantStore:
                     [(pid, trial_id, item, label, value, int(value is None), now)
                      for item, label, value in items],
                 )  # fmt: skip
-        except StoreError as error:
+        except ParticipantStoreError as error:
             if isinstance(error.__cause__, sqlite3.IntegrityError):
                 raise AlreadyAnswered("these questions have been answered already") from None
             raise
@@ -182,11 +180,11 @@ class ParticipantStore:
                     raise
                 self._db.execute("COMMIT")
             except sqlite3.Error as error:
-                raise StoreError(f"cannot write {self.db_path}: {error}") from error
+                raise ParticipantStoreError(f"cannot write {self.db_path}: {error}") from error
 
-    def _read(self, table: str, sql: str, row: Callable[..., R], *params: object) -> list[R]:
+    def _read(self, table: str, sql: str, row: Callable[..., Row], *params: object) -> list[Row]:
         with self._lock:
             try:
                 return read_rows(self._db, table, sql, row, *params)
             except sqlite3.Error as error:
-                raise StoreError(f"cannot read {self.db_path}: {error}") from error
+                raise ParticipantStoreError(f"cannot read {self.db_path}: {error}") from error

@@ -41,7 +41,8 @@ from app.recording.schema import (
 from controller.errors import PbscError
 
 _MAX_FLOAT = repr(sys.float_info.max)
-R = TypeVar("R")
+Row = TypeVar("Row")
+"""A table's row type (a NamedTuple of app.recording.protocol_schema or schema)."""
 
 
 class ReadError(PbscError):
@@ -81,8 +82,8 @@ def read_samples(db: sqlite3.Connection, trial_id: int) -> np.ndarray:
 
 
 def read_rows(
-    db: sqlite3.Connection, table: str, sql: str, row: Callable[..., R], *params: object
-) -> list[R]:
+    db: sqlite3.Connection, table: str, sql: str, row: Callable[..., Row], *params: object
+) -> list[Row]:
     """`sql`'s rows as `row` records; none if `table` does not exist (a database without
     participants has no study tables, app.recording.protocol_schema)."""
     if db.execute(HAS_TABLE, (table,)).fetchone() is None:

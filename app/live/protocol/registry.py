@@ -19,11 +19,11 @@ import threading
 import zipfile
 from typing import Any
 
-from app.live.handles import SessionHandle
 from app.live.protocol.run import ProtocolError, ProtocolRun
+from app.live.session_api import SessionHandle
 from app.loop.conditions import assign, assignment_from_json
 from app.loop.trial import TRIAL_LOOPS
-from app.recording.participants import ParticipantStore, StoreError
+from app.recording.participants import ParticipantStore, ParticipantStoreError
 from app.recording.protocol_schema import AnswerRow, ParticipantRow, WithdrawalRow
 from app.recording.recorder import RecordedTrials, RecordingUnavailable
 from controller.errors import PbscError
@@ -75,7 +75,7 @@ class Study:
                     raise RecordingUnavailable(f"participants: {self.recorder.message}")
                 try:
                     self._store = ParticipantStore(self.recorder.db_path)
-                except StoreError as error:
+                except ParticipantStoreError as error:
                     raise RecordingUnavailable(str(error)) from None
             return self._store
 

@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from app.live.handles import SessionHandle
+from app.live.session_api import SessionHandle
 from app.loop.conditions import CONDITIONS, LABELS, Assignment, Condition
 from app.recording.participants import ParticipantStore
 from app.recording.protocol_schema import ParticipantRow, ProtocolTrialRow

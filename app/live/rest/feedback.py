@@ -22,9 +22,13 @@ from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from app.live.handles import SessionHandle, Sessions
-from app.live.manager import SessionNotFound
-from app.live.session import HANDLE_REACH, SessionError
+from app.live.session_api import (
+    HANDLE_REACH,
+    SessionError,
+    SessionHandle,
+    SessionNotFound,
+    Sessions,
+)
 from app.live.snapshot import jsonable, snapshot_fields, to_json
 from controller.errors import PbscError
 

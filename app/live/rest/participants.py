@@ -1,7 +1,7 @@
 """REST routes of the study: participants (create, list, export, withdraw) and the protocol of
 a session, the participant's side (its view, starting a trial, the answers) and the
 experimenter's (the true modes, pause, resume, repeat, abort). Their refusals are 4xx with a
-`detail` naming the field: STUDY_REFUSALS.
+`detail` naming the field: PARTICIPANT_REFUSALS.
 """
 
 from __future__ import annotations
@@ -12,9 +12,8 @@ from dataclasses import asdict
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Path, Query, Request, Response
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 
-from app.live.handles import Sessions
 from app.live.protocol.registry import (
     REST_SECONDS,
     InvalidRequest,
@@ -31,12 +30,13 @@ from app.live.protocol.run import (
     ProtocolRun,
     TrialOutOfOrder,
 )
-from app.live.rest.app import Problem
+from app.live.rest.problems import Body, SessionId, problems
+from app.live.session_api import Sessions
 from app.loop.trial import TRIAL_LOOPS
-from app.recording.participants import AlreadyAnswered, StoreError
+from app.recording.participants import AlreadyAnswered, ParticipantStoreError
 from app.recording.protocol_schema import ParticipantRow
 
-STUDY_REFUSALS: dict[type[Exception], int] = {
+PARTICIPANT_REFUSALS: dict[type[Exception], int] = {
     ParticipantNotFound: 404,
     NoProtocol: 404,
     ProtocolError: 409,
@@ -45,10 +45,10 @@ STUDY_REFUSALS: dict[type[Exception], int] = {
     ParticipantWithdrawn: 410,
     InvalidAnswer: 422,
     InvalidRequest: 422,
-    StoreError: 503,
+    ParticipantStoreError: 503,
 }
 """Status code of each of the study's errors (added to app.live.rest.app's REFUSALS)."""
-PROBLEMS = {
+PARTICIPANT_PROBLEMS = {
     404: "no such participant, session, or protocol on the session",
     409: "refused in the protocol's state (out of order, answered already, a trial running)",
     410: "the participant was withdrawn: their data is deleted",
@@ -57,15 +57,10 @@ PROBLEMS = {
 }
 
 Pid = Annotated[int, Path(ge=1, le=2**63 - 1, description="participant id")]
-SessionId = Annotated[str, Path(min_length=1, max_length=64, description="session id")]
 
 
 def _problems(*codes: int) -> dict[int | str, dict[str, Any]]:
-    return {code: {"model": Problem, "description": PROBLEMS[code]} for code in codes}
-
-
-class Body(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    return problems(PARTICIPANT_PROBLEMS, *codes)
 
 
 class NewParticipant(Body):

@@ -38,17 +38,18 @@ from multiprocessing.connection import Connection
 from pathlib import Path as FilePath
 from typing import TYPE_CHECKING
 
-from app.live.manager import ServerFull, SessionManager
+from app.live.manager import SessionManager
 from app.live.scheduler import HELPER_PRIORITY, keep_to_cpus, raise_priority
 from app.live.session import PUBLISH_PERIOD
+from app.live.session_api import ServerFull
 from app.live.snapshot import Snapshot
 from app.live.transport.messages import (
-    Command,
     Done,
     Failed,
+    LoopCommand,
+    LoopReply,
+    NotStarted,
     Published,
-    Refused,
-    Reply,
     Shutdown,
     Started,
 )
@@ -123,7 +124,7 @@ def main(
         try:
             franka = connect_franka(config.robot_ip, config.franka_params)
         except (ConnectionError, ValueError, OSError) as error:
-            published.send(Refused(str(error)))
+            published.send(NotStarted(str(error)))
             return
         arm = franka
         # The stall bound only where the loop is to hold real time (libfranka's kEnforce: a
@@ -165,13 +166,13 @@ def serve(manager: SessionManager, commands: Connection) -> bool:
     watchdog has stopped every robot)."""
     while True:
         try:
-            command: Command = commands.recv()
+            command: LoopCommand = commands.recv()
         except (EOFError, OSError):
             manager.watchdog.trip("the servers' process is gone (its command pipe closed)")
             return False
         if isinstance(command, Shutdown):
             return True
-        reply: Reply
+        reply: LoopReply
         try:
             reply = command.run(manager)
         except Exception as error:  # any: the servers raise it again, the loop goes on
@@ -181,7 +182,7 @@ def serve(manager: SessionManager, commands: Connection) -> bool:
         _answer(commands, reply)
 
 
-def _answer(commands: Connection, reply: Reply) -> None:
+def _answer(commands: Connection, reply: LoopReply) -> None:
     """Send `reply`; an exception that does not pickle goes as a RuntimeError of its text."""
     try:
         commands.send(reply)

@@ -1,30 +1,38 @@
-"""The protocol between the servers and the loop process (app.live.transport.loop_process): one record
-per command, the replies, and what the loop process publishes without being asked.
+"""The records the servers and a loop process (app.live.transport.loop_process) exchange: the
+commands, their replies, and what the loop process publishes without being asked.
 
-The servers' side (app.live.transport.proxies) sends a command and waits for its reply: `Done` with the
-command's value and the session's snapshot right after it (so that a state read after a command
-shows the command), or `Failed` with the domain exception the command raised in the loop
-process (SessionError, ParameterError, ServerFull, SessionNotFound ...), raised again on the
-servers' side, so the REST status codes and bodies are the in-process ones. Each command runs
-on the loop process's `SessionManager` there (`run`).
+The servers' side (app.live.transport.proxies) sends a command and waits for its reply: `Done`
+with the command's value and the session's snapshot right after it (so that a state read after
+a command shows the command), or `Failed` with the domain exception the command raised in the
+loop process (SessionError, ParameterError, ServerFull, SessionNotFound ...), raised again on
+the servers' side, so the REST status codes and bodies are the in-process ones. Each command
+runs on the loop process's `SessionManager` there (`run`). A session's commands are one record,
+`SessionCall`, naming a method of the session API (app.live.session_api.SessionHandle), so that API
+is spelled once, not once more here.
 
-Unasked, the loop process sends `Started` (or `Refused`) once, then a `Published` every
+Unasked, the loop process sends `Started` (or `NotStarted`) once, then a `Published` every
 PUBLISH_PERIOD with the snapshots built since the last one.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path as FilePath
 from typing import Any
 
 import numpy as np
 
 from app.live.manager import SessionManager
-from app.live.session import Session
+from app.live.session_api import SessionHandle
 from app.live.snapshot import Snapshot
-from app.loop.trial import TRIAL_LOOPS
 from controller import LawParams, Path
+
+SESSION_COMMANDS = frozenset(
+    name
+    for name, member in vars(SessionHandle).items()
+    if callable(member) and not name.startswith("_") and name != "snapshot"
+)
+"""The session API's commands (every method but `snapshot`, which the servers keep a copy of)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,7 +53,7 @@ class Failed:
     """The domain exception, with its message."""
 
 
-Reply = Done | Failed
+LoopReply = Done | Failed
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,7 +77,7 @@ class Created:
 
 
 @dataclass(frozen=True, slots=True)
-class Create:
+class NewSession:
     """SessionManager.create: a new session, its loop running."""
 
     kind: str
@@ -95,7 +103,7 @@ class CloseAll:
 
 
 @dataclass(frozen=True, slots=True)
-class Flush:
+class FlushRecording:
     """Recorder.flush: wait until everything queued so far is written."""
 
     timeout: float
@@ -114,111 +122,30 @@ class Shutdown:
 
 
 @dataclass(frozen=True, slots=True)
-class SessionCommand:
-    """A command to the session `session_id`; SessionNotFound if there is none."""
+class SessionCall:
+    """`method(*args, **kwargs)` of the session `session_id` (SessionNotFound if there is none),
+    one of SESSION_COMMANDS; its value and the session's snapshot right after it."""
 
     session_id: str
     """Session id."""
+    method: str
+    """A SessionHandle command: set_mode, start_trial, ..."""
+    args: tuple[Any, ...] = ()
+    """Its positional arguments, as the servers were given them (the session checks them)."""
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    """Its keyword arguments."""
+
+    def __post_init__(self) -> None:
+        if self.method not in SESSION_COMMANDS:
+            raise ValueError(f"{self.method!r} is not a session command")
 
     def run(self, manager: SessionManager) -> Done:
         session = manager.get(self.session_id)
-        value = self.apply(session)
+        value = getattr(session, self.method)(*self.args, **self.kwargs)
         return Done(value, session.snapshot())
 
-    def apply(self, session: Session) -> Any:
-        """The command on `session`; what it returns."""
-        raise NotImplementedError
 
-
-@dataclass(frozen=True, slots=True)
-class SetHandle(SessionCommand):
-    position: Any
-    """Hand handle position as given (world m, (3,)); the session checks it."""
-
-    def apply(self, session: Session) -> None:
-        session.set_handle(self.position)
-
-
-@dataclass(frozen=True, slots=True)
-class ReleaseHandle(SessionCommand):
-    def apply(self, session: Session) -> None:
-        session.release_handle()
-
-
-@dataclass(frozen=True, slots=True)
-class SetMode(SessionCommand):
-    mode: str
-    """standalone | shared | impedance"""
-
-    def apply(self, session: Session) -> None:
-        session.set_mode(self.mode)
-
-
-@dataclass(frozen=True, slots=True)
-class SetParams(SessionCommand):
-    changes: dict[str, Any]
-    """LawParams fields and their new values."""
-
-    def apply(self, session: Session) -> None:
-        session.set_params(**self.changes)
-
-
-@dataclass(frozen=True, slots=True)
-class SetPath(SessionCommand):
-    path: Path
-    """The path to trace from now on."""
-
-    def apply(self, session: Session) -> None:
-        session.set_path(self.path)
-
-
-@dataclass(frozen=True, slots=True)
-class StartTrial(SessionCommand):
-    volunteer_id: str
-    """The volunteer's label."""
-    hand: str
-    """dominant | non-dominant"""
-    loops: int = TRIAL_LOOPS
-    """Loops of the path the trial lasts."""
-
-    def apply(self, session: Session) -> int:
-        return session.start_trial(self.volunteer_id, self.hand, self.loops)
-
-
-@dataclass(frozen=True, slots=True)
-class StopTrial(SessionCommand):
-    def apply(self, session: Session) -> None:
-        session.stop_trial()
-
-
-@dataclass(frozen=True, slots=True)
-class Reset(SessionCommand):
-    def apply(self, session: Session) -> None:
-        session.reset()
-
-
-@dataclass(frozen=True, slots=True)
-class Recover(SessionCommand):
-    def apply(self, session: Session) -> None:
-        session.recover()
-
-
-@dataclass(frozen=True, slots=True)
-class SetAutopilot(SessionCommand):
-    on: bool
-    """Whether a simulated volunteer pushes instead of the handle."""
-
-    def apply(self, session: Session) -> None:
-        session.set_autopilot(self.on)
-
-
-@dataclass(frozen=True, slots=True)
-class CloseSession(SessionCommand):
-    def apply(self, session: Session) -> None:
-        session.close()
-
-
-Command = Create | CloseAll | Flush | Shutdown | SessionCommand
+LoopCommand = NewSession | CloseAll | FlushRecording | Shutdown | SessionCall
 
 
 # Unasked, from the loop process ---------------------------------------------------------------
@@ -237,7 +164,7 @@ class Started:
 
 
 @dataclass(frozen=True, slots=True)
-class Refused:
+class NotStarted:
     """The loop process could not start (an unreachable arm, bad arm parameters)."""
 
     message: str

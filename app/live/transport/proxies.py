@@ -1,6 +1,6 @@
 """The servers' side of the loop processes (app.live.transport.loop_process): `LoopProcesses` starts them
 and `LoopProcess` talks to one; `RemoteManager`, `RemoteSession` and `RemoteRecorder` offer the
-API of SessionManager, Session and the Recorder's reads (app.live.handles), so the servers do
+API of SessionManager, Session and the Recorder's reads (app.live.session_api), so the servers do
 not know where the loop runs.
 
     loops = LoopProcesses(LoopConfig(cap=4, model="bundled", db_path=path), count=2)  # LoopRefused
@@ -32,34 +32,25 @@ from typing import Any
 
 import numpy as np
 
-from app.live.manager import SessionNotFound, SessionRegistry
+from app.live.manager import SessionRegistry
+from app.live.session_api import SessionNotFound
 from app.live.snapshot import Snapshot
 from app.live.transport import loop_process
 from app.live.transport.loop_process import LoopConfig
 from app.live.transport.messages import (
     CloseAll,
-    CloseSession,
-    Command,
-    Create,
     Created,
     Done,
     Failed,
-    Flush,
+    FlushRecording,
+    LoopCommand,
+    LoopReply,
+    NewSession,
+    NotStarted,
     Published,
-    Recover,
-    Refused,
-    ReleaseHandle,
-    Reply,
-    Reset,
-    SetAutopilot,
-    SetHandle,
-    SetMode,
-    SetParams,
-    SetPath,
+    SessionCall,
     Shutdown,
     Started,
-    StartTrial,
-    StopTrial,
 )
 from app.loop.shapes import path_center
 from app.loop.trial import TRIAL_LOOPS
@@ -70,7 +61,7 @@ from controller.params import DT
 
 log = logging.getLogger(__name__)
 
-START_TIMEOUT = 120.0
+LOOP_START_TIMEOUT = 120.0
 """Wall time (s) the servers wait for a loop process to be up (imports, a real arm's
 connection and its force bias, the recorder's writer process)."""
 SHUTDOWN_TIMEOUT = 30.0
@@ -123,12 +114,12 @@ class LoopProcess:
         )
         listener.start()
 
-    def call(self, command: Command) -> Done:
+    def call(self, command: LoopCommand) -> Done:
         """Run `command` in the loop process; its refusal raised here, LoopGone if it ended."""
         with self._lock:
             try:
                 self._commands.send(command)
-                reply: Reply = self._commands.recv()
+                reply: LoopReply = self._commands.recv()
             except (EOFError, OSError) as error:
                 raise LoopGone("the loop process has ended") from error
         if isinstance(reply, Failed):
@@ -144,7 +135,7 @@ class LoopProcess:
 
     def flush(self, timeout: float) -> bool:
         """Wait until everything its recorder queued so far is written; False on timeout."""
-        done: bool = self.call(Flush(timeout)).value
+        done: bool = self.call(FlushRecording(timeout)).value
         return done
 
     def shutdown(self) -> None:
@@ -163,9 +154,9 @@ class LoopProcess:
 
     def _first(self, published: Connection) -> Started:
         """The loop process's first word: Started, or LoopRefused with its reason."""
-        if not published.poll(START_TIMEOUT):
+        if not published.poll(LOOP_START_TIMEOUT):
             self._process.terminate()
-            raise LoopRefused(f"the loop process did not start in {START_TIMEOUT:g} s")
+            raise LoopRefused(f"the loop process did not start in {LOOP_START_TIMEOUT:g} s")
         try:
             first = published.recv()
         except EOFError:
@@ -173,7 +164,7 @@ class LoopProcess:
             raise LoopRefused(
                 f"the loop process ended at its start (exit {self._process.exitcode})"
             ) from None
-        if isinstance(first, Refused):
+        if isinstance(first, NotStarted):
             self._process.join(SHUTDOWN_TIMEOUT)
             raise LoopRefused(first.message)
         assert isinstance(first, Started)
@@ -230,7 +221,7 @@ class LoopProcesses:
 
 
 class RemoteSession:
-    """A session of the loop process, with Session's API (app.live.handles.SessionHandle)."""
+    """A session of the loop process, with Session's API (app.live.session_api.SessionHandle)."""
 
     def __init__(
         self, loop: LoopProcess, created: Created, snapshot: Snapshot, manager: RemoteManager
@@ -261,37 +252,37 @@ class RemoteSession:
         return self._params
 
     def set_handle(self, p: np.ndarray | Sequence[float]) -> None:
-        self._call(SetHandle(self.id, p))
+        self._call("set_handle", p)
 
     def release_handle(self) -> None:
-        self._call(ReleaseHandle(self.id))
+        self._call("release_handle")
 
     def set_mode(self, mode: str) -> None:
-        self._call(SetMode(self.id, mode))
+        self._call("set_mode", mode)
 
     def set_params(self, **changes: Any) -> None:
-        self._call(SetParams(self.id, changes))
+        self._call("set_params", **changes)
 
     def set_path(self, path: Path) -> None:
-        self._call(SetPath(self.id, path))
+        self._call("set_path", path)
         self.path = path
         self.center = path_center(path)
 
     def start_trial(self, volunteer_id: str, hand: str, loops: int = TRIAL_LOOPS) -> int:
-        trial_id: int = self._call(StartTrial(self.id, volunteer_id, hand, loops))
+        trial_id: int = self._call("start_trial", volunteer_id, hand, loops)
         return trial_id
 
     def stop_trial(self) -> None:
-        self._call(StopTrial(self.id))
+        self._call("stop_trial")
 
     def reset(self) -> None:
-        self._call(Reset(self.id))
+        self._call("reset")
 
     def recover(self) -> None:
-        self._call(Recover(self.id))
+        self._call("recover")
 
     def set_autopilot(self, on: bool) -> None:
-        self._call(SetAutopilot(self.id, on))
+        self._call("set_autopilot", on)
 
     def snapshot(self) -> Snapshot:
         """The latest state the loop published (no round trip)."""
@@ -302,7 +293,7 @@ class RemoteSession:
         if self.closed:
             return
         try:
-            self._call(CloseSession(self.id))
+            self._call("close")
         except (SessionNotFound, LoopGone):
             pass
         self.ended()
@@ -319,15 +310,16 @@ class RemoteSession:
             if snapshot.wall_time >= self._snapshot.wall_time:
                 self._snapshot = snapshot
 
-    def _call(self, command: Command) -> Any:
-        done = self.loop.call(command)
+    def _call(self, method: str, *args: Any, **kwargs: Any) -> Any:
+        """Run the session's `method` in the loop process; its value."""
+        done = self.loop.call(SessionCall(self.id, method, args, kwargs))
         if done.snapshot is not None:
             self.offer(done.snapshot)
         return done.value
 
 
 class RemoteManager(SessionRegistry[RemoteSession]):
-    """The sessions of the loop processes, with SessionManager's API (app.live.handles.Sessions):
+    """The sessions of the loop processes, with SessionManager's API (app.live.session_api.Sessions):
     at most `cap` of them, simulated from the MJCF `model` (or one real arm)."""
 
     def __init__(self, loops: LoopProcesses, cap: int, model: str) -> None:
@@ -347,7 +339,7 @@ class RemoteManager(SessionRegistry[RemoteSession]):
             loop = max(self._loops, key=self._free_places)
             self._creating[loop] += 1
         try:
-            done = loop.call(Create(kind, mode, params))
+            done = loop.call(NewSession(kind, mode, params))
             assert isinstance(done.value, Created) and done.snapshot is not None
             session = RemoteSession(loop, done.value, done.snapshot, self)
             with self._lock:

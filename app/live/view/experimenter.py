@@ -13,13 +13,13 @@ from typing import TypeVar
 
 import viser
 
-from app.live.handles import SessionHandle
 from app.live.protocol.registry import REST_SECONDS, NoProtocol, Study
 from app.live.protocol.run import ExperimenterView, ProtocolRun
+from app.live.session_api import SessionHandle
 from app.loop.trial import TRIAL_LOOPS
 from app.recording.recorder import RecordingUnavailable
 
-T = TypeVar("T")
+Outcome = TypeVar("Outcome")
 
 
 class StudyPanel:
@@ -96,7 +96,7 @@ class StudyPanel:
     def _run(self) -> ProtocolRun:
         return self.study.run_of(self.session.id)
 
-    def _do(self, title: str, action: Callable[[], T]) -> T | None:
+    def _do(self, title: str, action: Callable[[], Outcome]) -> Outcome | None:
         """Run a study action for the GUI; a refusal is shown, never raised."""
         try:
             return action()

@@ -28,9 +28,8 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from app.live.handles import SessionHandle, Sessions
-from app.live.manager import ServerFull
 from app.live.protocol.registry import Study
+from app.live.session_api import ServerFull, SessionHandle, Sessions
 from app.live.snapshot import Snapshot
 from app.live.view.experimenter import StudyPanel
 from app.live.view.scene import ARROWS, SessionScene
@@ -64,7 +63,7 @@ not restarted at every keystroke."""
 PANEL_PIXELS = 220
 """Side of the feedback panel's image (px)."""
 CAMERA_PRESETS = ("3-D", "Top-down")
-T = TypeVar("T")
+Value = TypeVar("Value")
 
 
 def _camera_pose(preset: str, center: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -210,7 +209,7 @@ class _Charts:
         self.force.data = (t, f, disagreement)
 
 
-def _set_value(handle: viser.GuiInputHandle[T], value: T) -> None:
+def _set_value(handle: viser.GuiInputHandle[Value], value: Value) -> None:
     """Show `value` in a GUI input (viser sends it to the browser)."""
     # viser defines the setter of `value` apart from its getter (a method between them), which
     # mypy reads as a read-only property; the setter exists and is viser's way to update.

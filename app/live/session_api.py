@@ -1,7 +1,9 @@
-"""What the servers (REST, the feedback socket, the viewer, the study) use of the live sessions,
-wherever their loop runs: in this process (`Session`, `SessionManager`) or in a loop process
-(`RemoteSession`, `RemoteManager`, app.live.transport.proxies). The methods are Session's and
-SessionManager's, documented there."""
+"""The session API: what the servers (REST, the feedback socket, the viewer, the participants'
+protocol) use of the live sessions, wherever their loop runs: in this process (`Session`,
+`SessionManager`) or in a loop process (`RemoteSession`, `RemoteManager`,
+app.live.transport.proxies). Defined once here: the two protocols, the errors their commands
+raise and the handle's reach; the methods are documented on Session and SessionManager, and
+tests/test_architecture.py checks that both sides implement every one."""
 
 from __future__ import annotations
 
@@ -12,6 +14,29 @@ import numpy as np
 
 from app.live.snapshot import Snapshot
 from controller import LawParams, Path
+from controller.errors import PbscError
+
+HANDLE_REACH = 0.3
+"""Largest distance (m) of the hand handle from the path's centre."""
+
+
+class SessionError(PbscError, ValueError):
+    """A command that the session refuses in its current state; the message says why."""
+
+
+class InvalidInput(SessionError):
+    """A command's argument of the wrong shape or out of its range; the message names it."""
+
+
+class ServerFull(PbscError, RuntimeError):
+    """Every session slot is taken."""
+
+
+class SessionNotFound(PbscError, KeyError):
+    """No session with that id (ended, or never created)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else "session not found"
 
 
 class SessionHandle(Protocol):
