@@ -16,7 +16,7 @@ from app import __version__
 
 SUBCOMMANDS = {
     "demo": ("app.live.demo", "start the live demo: Viser on :8080, feedback and REST on :8000"),
-    "study": ("app.study.trials", "run the paper's study with simulated volunteers, or report"),
+    "study": ("app.study.command", "run the paper's study with simulated volunteers, or report"),
     "replay": ("controller.replay", "run a mode of the law open-loop over a recorded CSV"),
     "bench": ("app.tools.bench", "time the law, the interface, the plant and the full loop"),
     "soak": ("app.tools.soak", "run concurrent volunteer-driven sessions for minutes, check them"),

@@ -8,6 +8,8 @@ No MuJoCo, no pinocchio, no I/O, no threads: a researcher can feed it a real rob
 - `performance`: the performance factors, eqs. (6)-(8);
 - `law`: robot command (3), shared velocity command (4)-(5), and the three modes;
 - `metrics`: the study's metrics of a trial, Sec. 3.2.
+
+Imports nothing of the project (robot/ and app/ import it): numpy only.
 """
 
 from controller.law import Command, Law, make_law

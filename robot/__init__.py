@@ -2,4 +2,7 @@
 
 MuJoCo is the world (`plant`); everything that would run on a real robot (`kinematics`,
 `interface`, `safety`) uses pinocchio only.
+
+May import: controller/ only (the parameter idiom, the control period, the root exception).
+Never app/.
 """

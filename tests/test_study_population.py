@@ -8,7 +8,7 @@ import json
 import pytest
 
 from app.loop.person import PersonParams
-from app.study import trials as study
+from app.study import command as study
 from app.study.population import (
     PopulationError,
     draw_population,

@@ -1,6 +1,6 @@
 """The study: seeding, identical results however trials run (serial, joblib, Dask), the report
 files and their figures, the report's renderers, the report from the live app's SQLite, and the
-directions the paper reports. The statistics are tested in test_statistics.py."""
+directions the paper reports. The statistics are tested in test_study_statistics.py."""
 
 from __future__ import annotations
 
@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 from app.recording.recorder import Recorder
+from app.study import command
 from app.study import trials as study
+from app.study.blocks import Figure, Heading, Html, Items, Markdown, Paragraph, Table
 from app.study.engine import run_trials
 from app.study.population import draw_population
-from app.study.report import Figure, Heading, Html, Items, Markdown, Paragraph, Table
 from app.study.statistics import PAPER_TABLE1, trials_frame
 from app.study.trials import TrialRecord, simulate, study_specs, trial_seed
 from controller import LawParams, path_from_dict
@@ -44,8 +45,8 @@ def same(a: TrialRecord, b: TrialRecord) -> bool:
 
 def run_cli(*argv: str) -> int:
     parser = argparse.ArgumentParser()
-    study.add_arguments(parser)
-    return study.run(parser.parse_args(list(argv)))
+    command.add_arguments(parser)
+    return command.run(parser.parse_args(list(argv)))
 
 
 def test_each_trial_has_its_own_seed_from_seed_volunteer_hand_and_mode():

@@ -1,7 +1,7 @@
 """A live session: one robot, its law and its trial, stepped at 1 kHz by a `LoopScheduler`.
 
-The API the viewer (app.live.view.viewer) and the REST server (app.live.rest.app) use; it is kept stable
-(app.live.session_api.SessionHandle). Sessions are made by a `SessionManager` (app.live.manager);
+The API the viewer (app.live.view) and the REST server (app.live.rest) use, declared in
+app.live.session_api (SessionHandle). Sessions are made by a `SessionManager` (app.live.manager);
 under `pbsc demo` in a loop process (app.live.transport.loop_process), where the servers reach them
 through `RemoteSession` (app.live.transport.proxies).
 

@@ -1,9 +1,8 @@
 """A session's published state: one `Snapshot`, described here once.
 
-The REST state (`SessionState` in app.live.rest.sessions) and the feedback WebSocket's `state` message
-(`WS_KEYS` in app.live.rest.feedback) are derived from this dataclass: its field names, its JSON
-types (`JsonAs` on the numpy fields) and its field docstrings (`field_docs`).
-"""
+The REST state (`SessionState` in app.live.rest.sessions) and the feedback WebSocket's `state`
+message (`WS_KEYS` in app.live.rest.feedback) are derived from this dataclass: its field names, its
+JSON types (`JsonAs` on the numpy fields) and its field docstrings (`field_docs`). """
 
 from __future__ import annotations
 

@@ -96,8 +96,8 @@ def metrics_of(rows: np.ndarray, path: Path) -> dict[str, Any] | None:
 class RecordedTrials:
     """The read side of the database at `db_path`: what the servers read back, whether the
     writing happens in this process's `Recorder` or in the loop processes'
-    (app.live.transport.proxies.RemoteRecorder). `ok` and `message` say whether trials are recorded and
-    where to, or why not; reads raise RecordingUnavailable while not `ok`."""
+    (app.live.transport.proxies.RemoteRecorder). `ok` and `message` say whether trials are
+    recorded and where to, or why not; reads raise RecordingUnavailable while not `ok`."""
 
     db_path: FilePath | None
     ok: bool
@@ -144,8 +144,8 @@ class RecordedTrials:
 
 class TrialIds:
     """The trial ids to hand out: one sequence for every recorder of a database, in whatever
-    process. `pbsc demo` runs its sessions in several loop processes (app.live.transport.proxies), each
-    with its recorder and writer process; their trials take ids from this one counter (shared
+    process. `pbsc demo` runs its sessions in several loop processes (app.live.transport.proxies),
+    each with its recorder and writer process; their trials take ids from this one counter (shared
     memory, passed to each process at its start), so ids stay unique and in order of start."""
 
     def __init__(self) -> None:

@@ -18,7 +18,7 @@ from controller.errors import PbscError
 from controller.metrics import MetricParams
 from controller.params import MODES
 
-Cell = tuple[str, str, str]
+DesignCell = tuple[str, str, str]
 """(volunteer id, hand, mode): one cell of the study's design."""
 
 
@@ -63,8 +63,8 @@ def _records(db: Reader, file: pathlib.Path) -> tuple[list[TrialRecord], list[st
         for t in db.protocol_trials()
     }
     problems: list[str] = []
-    chosen: dict[Cell, TrialRecord] = {}
-    tried: dict[Cell, list[str]] = {}
+    chosen: dict[DesignCell, TrialRecord] = {}
+    tried: dict[DesignCell, list[str]] = {}
     volunteers: list[str] = []
     for trial in trials:
         vid, hand, mode, status = trial.volunteer_id, trial.hand, trial.mode, trial.status

@@ -12,18 +12,16 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from scipy import stats
 
 from app.loop.conditions import CONDITIONS, LABELS, assign, assignment_from_json
 from app.recording.reader import Reader
+from app.study.blocks import Block, Heading, Paragraph, Table, fmt
+from app.study.trials import TrialRecord
 from controller.params import MODES
-
-if TYPE_CHECKING:
-    from app.study.report import Block
-    from app.study.trials import TrialRecord
 
 ORDER_METRIC = "eta_exec"
 """The metric whose order effects are reported: the executed motion's performance."""
@@ -32,7 +30,7 @@ MIN_FRIEDMAN = 2
 
 
 @dataclass(frozen=True, slots=True)
-class Step:
+class ProtocolStep:
     """One trial of a participant's sequence."""
 
     volunteer: str
@@ -45,7 +43,7 @@ class Step:
 
 
 @dataclass(frozen=True, slots=True)
-class Response:
+class ModeAnswer:
     """One questionnaire item, with the mode its label stood for."""
 
     volunteer: str
@@ -60,9 +58,9 @@ class Response:
 class ProtocolData:
     """The protocol's steps and answers, and whether there was a questionnaire."""
 
-    steps: tuple[Step, ...]
+    steps: tuple[ProtocolStep, ...]
     """The step of each (volunteer, hand, mode) that the report's records use."""
-    responses: tuple[Response, ...]
+    answers: tuple[ModeAnswer, ...]
     questionnaire: bool
     """False for simulated volunteers, who answer none."""
 
@@ -93,24 +91,24 @@ def from_database(db: Reader) -> ProtocolData | None:
     labels = {
         p.id: assignment_from_json(p.id, p.seed, p.assignment_json).labels for p in participants
     }
-    chosen: dict[tuple[str, str, str], Step] = {}
+    chosen: dict[tuple[str, str, str], ProtocolStep] = {}
     for t in db.protocol_trials():
         if not t.repeated:
-            step = Step(volunteer_of(t.participant_id), t.position, t.hand, t.mode, t.label)
+            step = ProtocolStep(volunteer_of(t.participant_id), t.position, t.hand, t.mode, t.label)
             chosen[(step.volunteer, t.hand, t.mode)] = step
     trial_mode = {t.trial_id: t.mode for t in db.protocol_trials()}
-    responses = []
+    answers = []
     for a in db.answers():
         mode = labels[a.participant_id][a.label] if a.label else trial_mode.get(a.trial_id or 0)
         if mode is not None and a.participant_id in labels:
-            responses.append(Response(volunteer_of(a.participant_id), a.item, mode, a.value))
-    return ProtocolData(tuple(chosen.values()), tuple(responses), questionnaire=True)
+            answers.append(ModeAnswer(volunteer_of(a.participant_id), a.item, mode, a.value))
+    return ProtocolData(tuple(chosen.values()), tuple(answers), questionnaire=True)
 
 
 def simulated_protocol(volunteers: Sequence[str], seed: int) -> ProtocolData:
     """The protocol's order and labels for simulated volunteers: the i-th is participant i+1."""
     steps = tuple(
-        Step(volunteer, c.position, c.hand, c.mode, c.label)
+        ProtocolStep(volunteer, c.position, c.hand, c.mode, c.label)
         for i, volunteer in enumerate(volunteers)
         for c in assign(i + 1, seed).conditions
     )
@@ -159,7 +157,7 @@ def order_table(records: Sequence[TrialRecord], data: ProtocolData) -> dict[str,
 def _per_person(data: ProtocolData, items: Sequence[str]) -> dict[str, dict[str, float]]:
     """Each volunteer's mean over `items` per mode (skipped items left out)."""
     values: dict[str, dict[str, list[float]]] = {}
-    for r in data.responses:
+    for r in data.answers:
         if r.item in items and r.value is not None:
             values.setdefault(r.volunteer, {}).setdefault(r.mode, []).append(r.value)
     return {v: {m: float(np.mean(x)) for m, x in by.items()} for v, by in values.items()}
@@ -183,7 +181,7 @@ def friedman(data: ProtocolData, what: str, items: Sequence[str]) -> Friedman:
 def rank_counts(data: ProtocolData) -> dict[str, dict[str, int]]:
     """How often each mode was ranked 1, 2, 3 by comfort, or skipped."""
     counts: dict[str, dict[str, int]] = {m: {"1": 0, "2": 0, "3": 0, "skipped": 0} for m in MODES}
-    for r in data.responses:
+    for r in data.answers:
         if r.item == "rank":
             counts[r.mode]["skipped" if r.value is None else str(int(r.value))] += 1
     return counts
@@ -197,7 +195,7 @@ def analyse(records: Sequence[TrialRecord], data: ProtocolData) -> dict[str, Any
     return {
         "questionnaire": data.questionnaire,
         "participants": len({s.volunteer for s in data.steps}),
-        "answers": len(data.responses),
+        "answers": len(data.answers),
         "order": order_table(records, data),
         "friedman": [
             {"what": t.what, "n": t.n, "statistic": t.statistic, "p": t.p, "means": t.means}
@@ -210,8 +208,6 @@ def analyse(records: Sequence[TrialRecord], data: ProtocolData) -> dict[str, Any
 
 def blocks(section: dict[str, Any]) -> list[Block]:
     """The report's blocks of the section."""
-    from app.study.report import Heading, Paragraph, Table, fmt
-
     order = section["order"]
     out: list[Block] = [
         Heading("Protocol: order and blinding"),

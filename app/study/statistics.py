@@ -15,16 +15,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
 
 from app.loop.trial import HANDS
+from app.study.trials import TrialRecord
 from controller.params import MODES, Mode
-
-if TYPE_CHECKING:
-    from app.study.trials import TrialRecord
 
 PAPER_TABLE1 = {"H1": 0.0143, "H2": 0.0423, "H3": 0.848, "H3'": 0.0421, "H4": 0.0347, "H5": 0.0395}
 """The paper's ANOVA p-values (Table 1)."""

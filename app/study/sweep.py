@@ -8,8 +8,8 @@ GRID.json is described in `app.study.grid` (and docs/sweep.md). Every cell is th
 `pbsc study` (which is this engine on a one-cell grid) on the same volunteers with the same
 seeds. DIR gets trials.parquet (one row per trial: cell, the swept values, volunteer, hand, mode
 and every metric of trials.csv), cells.parquet (one row per cell, `cell_summary`), report.md and
-report.html. Rerunning the same command on the same DIR skips what is done (`app.study.sweep_store`).
-Bad input prints one line and exits 2 before any trial runs.
+report.html. Rerunning the same command on the same DIR skips what is done
+(`app.study.sweep_store`). Bad input prints one line and exits 2 before any trial runs.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from app.study.grid import Cell, Grid, GridError, cell_specs, load_grid
 from app.study.population import PopulationError, VolunteerSpec, load_population
 from app.study.statistics import trials_frame
 from app.study.sweep_report import cell_summary, write_sweep_report
-from app.study.sweep_store import StoreError, SweepStore, write_frame
+from app.study.sweep_store import SweepStore, SweepStoreError, write_frame
 from app.study.trials import TrialRecord, TrialSpec, check_run_options
 from controller.params import ParameterError
 
@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     with engine:
         try:
             store = SweepStore(out, _description(grid, volunteers, args))
-        except StoreError as e:
+        except SweepStoreError as e:
             print(f"pbsc sweep: {e}", file=sys.stderr)
             return 2
         start = time.perf_counter()

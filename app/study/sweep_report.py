@@ -18,8 +18,8 @@ import numpy as np
 import pandas as pd
 
 from app.loop.trial import HANDS
+from app.study.blocks import Block, Figure, Heading, Html, Items, Markdown, Paragraph, Table, fmt
 from app.study.grid import Cell
-from app.study.report import Block, Figure, Heading, Html, Items, Markdown, Paragraph, Table, fmt
 from app.study.statistics import PAPER_TABLE1, finite, hypothesis_tests, rm_anova
 from controller.params import MODES
 

@@ -28,7 +28,7 @@ from controller.errors import PbscError
 PART_SUFFIX = ".parquet"
 
 
-class StoreError(PbscError, ValueError):
+class SweepStoreError(PbscError, ValueError):
     """The folder holds a different sweep."""
 
 
@@ -50,12 +50,12 @@ class SweepStore:
 
     def __init__(self, out: pathlib.Path, description: dict[str, Any]) -> None:
         """Open `out` for the sweep `description` (JSON-able); a folder that holds another
-        sweep's grid.json raises `StoreError`."""
+        sweep's grid.json raises `SweepStoreError`."""
         self.out = out
         file = out / "grid.json"
         text = json.dumps(description, indent=2) + "\n"
         if file.exists() and json.loads(file.read_text()) != json.loads(text):
-            raise StoreError(
+            raise SweepStoreError(
                 f"out = {str(out)!r} holds a different sweep (its grid.json differs); "
                 "give a new --out, or rerun with the same grid and options to resume"
             )

@@ -1,30 +1,18 @@
-"""The paper's user study (Sec. 3) with simulated volunteers, headless, and its report.
-
-    pbsc study [--population FILE | --volunteers N] [--seed S] [--jobs N] [--dask ADDRESS] --out DIR
-    pbsc study --db FILE --out DIR
+"""The trials of the paper's user study (Sec. 3): what a trial is (`TrialSpec`), what it gives
+(`TrialRecord`), its seed, and running one closed loop with a simulated volunteer.
 
 Each volunteer traces the study's circle with each hand (dominant, non-dominant) in each mode
 (standalone, shared, impedance): 4 loops, the first discarded, on the bundled FR3 at 1 kHz
 through `app.loop.station.Station`, under the law's parameters of the trial's `TrialSpec`. A
-trial ends after its loops or at the time cap (60 s simulated), then it is incomplete: reported,
-and left out of the statistics. Every trial is seeded from (seed, volunteer seed, hand, mode), so
-its result is the same however the trials are run (serially, `--jobs N` joblib processes, or
-`--dask ADDRESS` on a Dask cluster, see `app.study.engine`). A study is the one-cell sweep of
-`app.study.sweep`: the same specs (`app.study.grid.cell_specs`) through the same engine.
-
-With `--db`, the same report is made from the trials the live app recorded in its SQLite file,
-grouped by volunteer id, hand and mode (metrics recomputed from the samples).
-See docs/study.md.
+trial ends after its loops or at the time cap (60 s simulated), then it is incomplete. Every
+trial is seeded from (seed, volunteer seed, hand, mode), so its result is the same however the
+trials are run (`app.study.engine`). `record_from_rows` also makes the record of a trial the
+live app recorded (`app.study.database`). The `pbsc study` command is `app.study.command`.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import pathlib
-import sys
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -34,13 +22,7 @@ from app.loop.person import Person, PersonParams
 from app.loop.samples import SAMPLE_COLUMNS, trace_from_samples
 from app.loop.station import Station
 from app.loop.trial import HANDS, Trial
-from app.study.population import (
-    POPULATIONS,
-    PopulationError,
-    VolunteerSpec,
-    draw_population,
-    load_population,
-)
+from app.study.population import VolunteerSpec
 from controller.metrics import (
     MetricParams,
     TrialMetrics,
@@ -52,7 +34,7 @@ from controller.metrics import (
 from controller.params import MODES, LawParams, ParameterError
 from controller.paths import Path
 
-if TYPE_CHECKING:  # a type only: importing the protocol does not load MuJoCo
+if TYPE_CHECKING:  # a type only: importing the trial model does not load MuJoCo
     from robot.robot import Robot
 
 DECIMATION = 10
@@ -211,120 +193,10 @@ def record_from_rows(
     return TrialRecord(volunteer, hand, mode, status, metrics, path.as_dict(), samples, duration)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    source = parser.add_mutually_exclusive_group()
-    source.add_argument("--population", metavar="FILE", help="population JSON (docs/study.md)")
-    source.add_argument(
-        "--volunteers", type=int, default=10, metavar="N",
-        help="draw N volunteers from the --draw population (default 10)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--draw", default="paper", choices=sorted(POPULATIONS), metavar="NAME",
-        help="population to draw from: " + ", ".join(sorted(POPULATIONS)) + " (default paper)",
-    )  # fmt: skip
-    source.add_argument(
-        "--db", metavar="FILE", help="report on trials recorded by the live app (SQLite)"
-    )
-    parser.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
-    parser.add_argument("--jobs", type=int, default=1, metavar="N", help="parallel processes")
-    parser.add_argument("--dask", metavar="ADDRESS", help="Dask scheduler to send trials to")
-    parser.add_argument(
-        "--loops", type=int, default=4, help="loops per trial, the first discarded (default 4)"
-    )
-    parser.add_argument(
-        "--time-cap", type=float, default=60.0, metavar="S",
-        help="simulated seconds after which a trial stops incomplete (default 60)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--protocol", choices=("latin",), metavar="ORDER",
-        help="latin: run each volunteer's trials in the live protocol's order (balanced Latin "
-        "square, hands blocked) with its A/B/C labels, and report order effects",
-    )  # fmt: skip
-    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-
-
 def check_run_options(loops: int, time_cap: float) -> None:
-    """Refuse loops or a time cap out of range, naming the option."""
+    """Refuse a trial's loops or time cap out of range, naming the command-line option (of
+    `pbsc study` and `pbsc sweep`, which both take them)."""
     if not (2 <= loops <= 100):
         raise ParameterError(f"loops = {loops!r} is out of range [2, 100]")
     if not (1.0 <= time_cap <= 3600.0):
         raise ParameterError(f"time-cap = {time_cap!r} is out of range [1, 3600]")
-
-
-def run(args: argparse.Namespace) -> int:
-    from app.study.database import DatabaseError, load_db, load_protocol
-    from app.study.engine import Engine, EngineError, collect
-    from app.study.grid import Grid, cell_specs
-    from app.study.order_effects import simulated_protocol
-    from app.study.report import write_report
-
-    out = pathlib.Path(args.out)
-    if args.db:
-        try:
-            records, problems = load_db(args.db)
-            protocol = load_protocol(args.db)
-        except DatabaseError as e:
-            print(f"pbsc study: {e}", file=sys.stderr)
-            return 2
-        out.mkdir(parents=True, exist_ok=True)
-        write_report(
-            records, out, source=f"trials recorded in {args.db}", problems=problems,
-            protocol=protocol,
-        )  # fmt: skip
-        for problem in problems:
-            print(f"missing: {problem}")
-        print(f"report: {out / 'report.md'}")
-        return 0
-    try:
-        check_run_options(args.loops, args.time_cap)
-        if args.population:
-            volunteers = load_population(args.population)
-        else:
-            volunteers = draw_population(args.volunteers, args.seed, args.draw)
-        engine = Engine(args.jobs, args.dask)
-    except (PopulationError, ParameterError, EngineError) as e:
-        print(f"pbsc study: {e}", file=sys.stderr)
-        return 2
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "population.json").write_text(
-        json.dumps({"volunteers": [v.as_dict() for v in volunteers]}, indent=2) + "\n"
-    )
-    (cell,) = Grid().cells()
-    specs = cell_specs(cell, volunteers, args.seed, args.loops, args.time_cap)
-    protocol = None
-    if args.protocol == "latin":
-        protocol = simulated_protocol([v.id for v in volunteers], args.seed)
-        position = {(s.volunteer, s.hand, s.mode): s.position for s in protocol.steps}
-        rank = {v.id: i for i, v in enumerate(volunteers)}
-        specs.sort(key=lambda s: (rank[s.volunteer], position[(s.volunteer, s.hand, s.mode)]))
-    start = time.perf_counter()
-    with engine:
-        records = collect(engine, specs)
-    wall = time.perf_counter() - start
-    rate = 60.0 * len(specs) / wall
-    simulated = sum(r.duration for r in records)
-    timing = (
-        f"{len(specs)} trials in {wall:.1f} s on {engine.where}: {rate:.1f} trials/min, "
-        f"{simulated:.0f} s simulated ({simulated / wall:.1f}x real time)"
-    )
-    print(timing)
-    problems = [
-        f"{r.volunteer} {r.hand} {r.mode}: incomplete ({r.status}, "
-        f"{r.metrics.loops_completed} of {args.loops} loops)"
-        for r in records
-        if not r.complete
-    ]
-    drawn = f"from {args.population}" if args.population else f"{args.draw}, seed {args.seed}"
-    source = (
-        f"{len(volunteers)} simulated volunteers ({drawn}), "
-        f"{args.loops} loops per trial, the first discarded; {timing}"
-    )
-    if protocol is not None:
-        source += "; in the live protocol's order and labels (balanced Latin square)"
-    write_report(
-        records, out, source=source, problems=problems, loops=args.loops, protocol=protocol
-    )
-    for problem in problems:
-        print(f"incomplete: {problem}")
-    print(f"report: {out / 'report.md'}")
-    return 0

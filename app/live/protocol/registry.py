@@ -1,5 +1,5 @@
-"""The study of one live server: its participants (app.recording.participants) and the protocol
-running on each session (app.live.protocol.run), for the REST routes (app.live.rest.participants) and
+"""The participants of one live server (app.recording.participants) and the protocol running
+on each session (app.live.protocol.run), for the REST routes (app.live.rest.participants) and
 the Viser GUI (app.live.view.experimenter).
 
     study = Study(recorder, seed=0)

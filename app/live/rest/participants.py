@@ -120,11 +120,14 @@ def _study(request: Request) -> Study:
     return study
 
 
-def _run(session_id: SessionId, request: Request) -> ProtocolRun:
-    return _study(request).run_of(session_id)
-
-
 StudyOf = Annotated[Study, Depends(_study)]
+
+
+def _run(session_id: SessionId, study: StudyOf) -> ProtocolRun:
+    """The protocol running on the session `session_id`; NoProtocol (404) if none is."""
+    return study.run_of(session_id)
+
+
 RunFor = Annotated[ProtocolRun, Depends(_run)]
 
 

@@ -1,11 +1,10 @@
 """The loop process: the live sessions and their 1 kHz loop, out of the servers' interpreter.
 
-`pbsc demo` starts one or more (app.live.transport.proxies.LoopProcesses), each with a `LoopConfig`. In
-each run a `SessionManager` with its `LoopScheduler` (its thread at real-time priority where
-permitted), its sessions' robots, laws and trials, and the `Recorder` that feeds its writer
-process; so no GIL is shared with Viser or FastAPI, whose requests, frames and garbage
-collections used to delay the loop's steps, nor with the other loop processes' sessions
-(docs/soak.md). Its threads:
+`pbsc demo` starts one or more (app.live.transport.proxies.LoopProcesses), each with a `LoopConfig`.
+In each run a `SessionManager` with its `LoopScheduler` (its thread at real-time priority where
+permitted), its sessions' robots, laws and trials, and the `Recorder` that feeds its writer process;
+so no GIL is shared with Viser or FastAPI, whose requests, frames and garbage collections used to
+delay the loop's steps, nor with the other loop processes' sessions (docs/soak.md). Its threads:
 
 - the main thread runs the servers' commands (app.live.transport.messages), one at a time, in order;
 - the loop thread steps the sessions;

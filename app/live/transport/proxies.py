@@ -1,7 +1,7 @@
-"""The servers' side of the loop processes (app.live.transport.loop_process): `LoopProcesses` starts them
-and `LoopProcess` talks to one; `RemoteManager`, `RemoteSession` and `RemoteRecorder` offer the
-API of SessionManager, Session and the Recorder's reads (app.live.session_api), so the servers do
-not know where the loop runs.
+"""The servers' side of the loop processes (app.live.transport.loop_process): `LoopProcesses`
+starts them and `LoopProcess` talks to one; `RemoteManager`, `RemoteSession` and `RemoteRecorder`
+offer the API of SessionManager, Session and the Recorder's reads (app.live.session_api), so the
+servers do not know where the loop runs.
 
     loops = LoopProcesses(LoopConfig(cap=4, model="bundled", db_path=path), count=2)  # LoopRefused
     manager, recorder = RemoteManager(loops, cap=4, model="bundled"), loops.recorder
@@ -319,8 +319,9 @@ class RemoteSession:
 
 
 class RemoteManager(SessionRegistry[RemoteSession]):
-    """The sessions of the loop processes, with SessionManager's API (app.live.session_api.Sessions):
-    at most `cap` of them, simulated from the MJCF `model` (or one real arm)."""
+    """The sessions of the loop processes, with SessionManager's API
+    (app.live.session_api.Sessions): at most `cap` of them, simulated from the MJCF `model` (or one
+    real arm)."""
 
     def __init__(self, loops: LoopProcesses, cap: int, model: str) -> None:
         super().__init__()
