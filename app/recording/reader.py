@@ -33,6 +33,8 @@ from app.recording.protocol_schema import (
 )
 from app.recording.schema import (
     COUNT_SAMPLES,
+    LAST_SAMPLE,
+    SELECT_SAMPLE_BLOCK,
     SELECT_SAMPLES,
     SELECT_TRIAL,
     SELECT_TRIALS,
@@ -130,13 +132,17 @@ class Reader:
             return read_samples(self._db, trial_id)
 
     def samples_csv(self, trial_id: int, block: int) -> Iterator[str]:
-        """A trial's samples as CSV text (header SAMPLE_COLUMNS; floats exact, repr), read in
-        blocks of `block` rows; the reader is closed at the end."""
+        """A trial's samples as CSV text (header SAMPLE_COLUMNS; floats exact, repr): the rows
+        it has now, read in blocks of `block` rows; this reader is closed now.
+
+        Each block is read on a connection of its own, opened and closed by the thread that asks
+        for the block: a streaming response's iterator is advanced by whichever server thread is
+        free, and a SQLite connection may only be used by the thread that opened it (a shared
+        one cut downloads short). The rows end at the last sample recorded when this is called,
+        so every copy of a trial is the same, even while it records."""
         with closing(self), self._errors():
-            yield ",".join(SAMPLE_COLUMNS) + "\n"
-            cursor = self._db.execute(SELECT_SAMPLES, (trial_id,))
-            while rows := cursor.fetchmany(block):
-                yield "".join(",".join(map(repr, row)) + "\n" for row in rows)
+            (last,) = self._db.execute(LAST_SAMPLE, (trial_id,)).fetchone()
+        return _csv_blocks(self.db_path, trial_id, block, -1 if last is None else last)
 
     def participants(self) -> list[ParticipantRow]:
         """Every participant, in id order (none in a database without the study's tables)."""
@@ -186,6 +192,20 @@ class Reader:
             yield
         except sqlite3.Error as error:
             raise ReadError(self.db_path, error) from None
+
+
+def _csv_blocks(db_path: str | FilePath, trial_id: int, block: int, last: int) -> Iterator[str]:
+    """Reader.samples_csv's text, the samples up to k = `last`, each block on a fresh
+    connection."""
+    yield ",".join(SAMPLE_COLUMNS) + "\n"
+    k = -1
+    while k < last:
+        with Reader(db_path) as reader, reader._errors():
+            rows = reader._db.execute(SELECT_SAMPLE_BLOCK, (trial_id, k, last, block)).fetchall()
+        if not rows:
+            return
+        k = rows[-1][0]
+        yield "".join(",".join(map(repr, row[1:])) + "\n" for row in rows)
 
 
 def _bounds_sql(lower: np.ndarray, upper: np.ndarray, q_tol: float) -> str:

@@ -79,3 +79,12 @@ SELECT_SAMPLES = (
     + " FROM samples WHERE trial_id = ? ORDER BY k"
 )
 """A trial's samples in SAMPLE_COLUMNS order, in k order. Parameter: trial id."""
+LAST_SAMPLE = "SELECT MAX(k) FROM samples WHERE trial_id = ?"
+"""A trial's last sample index k (NULL if it has none). Parameter: trial id."""
+SELECT_SAMPLE_BLOCK = (
+    "SELECT k, "
+    + ", ".join(f'"{name}"' for name in SAMPLE_COLUMNS)
+    + " FROM samples WHERE trial_id = ? AND k > ? AND k <= ? ORDER BY k LIMIT ?"
+)
+"""The next block of a trial's samples: k, then SAMPLE_COLUMNS. Parameters: trial id, the last k
+already read (exclusive), the last k to read (inclusive), the block's size."""
