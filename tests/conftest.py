@@ -1,24 +1,25 @@
-"""Shared fixtures: a real `pbsc demo` server in its own process, the app served in a thread,
-and Debian's Chromium through Playwright."""
+"""Shared fixtures: a real `pbsc demo` server in its own process (app.tools.harness), the app
+served in a thread, Debian's Chromium through Playwright, and the one wait of every test."""
 
 from __future__ import annotations
 
 import contextlib
-import queue
-import re
 import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx
 import pytest
+
+from app.live.demo import DB_NAME
+from app.tools.harness import DemoOptions, start_demo, stop_demo
+
+T = TypeVar("T")
 
 CHROMIUM = "/usr/bin/chromium"
 """Debian's Chromium (`apt-get install -y chromium`); Playwright's own download does not work
@@ -34,6 +35,12 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 """Headless on a machine without a GPU: Viser's 3-D view renders in software WebGL."""
+PAGE_TIMEOUT_MS = 60_000
+"""How long a Viser tab may take to show its GUI or carry out a click: software WebGL in two
+other tabs can hold both cores of the test machine for tens of seconds (a click on the mode
+selector ran past Playwright's default 30 s in one CI run)."""
+VIEWPORT = {"width": 1280, "height": 800}
+"""The Viser tabs' size (px)."""
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +55,48 @@ def browser() -> Iterator[Any]:
         chromium.close()
 
 
+def wait_until(predicate: Callable[[], T], timeout: float, what: str, period: float = 0.05) -> T:
+    """Call `predicate` every `period` s until it returns something truthy, and return that.
+
+    `timeout` (s, time.monotonic) is a liveness bound, not a speed target: it only turns a hang
+    into a failure, so it is set far beyond what the wait takes on a loaded machine. Past it,
+    TimeoutError (an AssertionError too, a failed test) saying `what` was awaited. A predicate
+    may act as well as look (move the mouse one step, then say whether the trial ended)."""
+    deadline = time.monotonic() + timeout
+    while not (value := predicate()):
+        if time.monotonic() > deadline:
+            raise WaitTimeout(f"{what}: not within {timeout} s (a liveness bound)")
+        time.sleep(period)
+    return value
+
+
+class WaitTimeout(TimeoutError, AssertionError):
+    """What `wait_until` waited for did not come within its liveness bound."""
+
+
+def fill_to_cap(manager: Any) -> tuple[Any, Any]:
+    """A viewer and a headless session of `manager` (an in-process SessionManager or a
+    RemoteManager, cap 2), the next one refused as "server full": (viewer, headless)."""
+    from app.live.manager import ServerFull
+
+    sessions = manager.create("viewer"), manager.create("headless")
+    with pytest.raises(ServerFull, match="server full"):
+        manager.create("viewer")
+    return sessions
+
+
+def poll_json(
+    http: httpx.Client, url: str, done: Callable[[Any], bool], timeout: float, what: str
+) -> Any:
+    """GET `url` until its JSON body satisfies `done`, and return that body (`wait_until`)."""
+
+    def body() -> Any:
+        got = http.get(url).json()
+        return got if done(got) else None
+
+    return wait_until(body, timeout, what)
+
+
 @contextlib.contextmanager
 def serving(app: Any) -> Iterator[str]:
     """`app` (ASGI) served by uvicorn in a thread on a free 127.0.0.1 port: its base URL."""
@@ -58,8 +107,7 @@ def serving(app: Any) -> Iterator[str]:
     server = uvicorn.Server(uvicorn.Config(app, log_level="warning"))
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
-    while not server.started:
-        time.sleep(0.02)
+    wait_until(lambda: server.started, 30.0, "uvicorn serving the app")
     try:
         yield f"http://127.0.0.1:{sock.getsockname()[1]}"
     finally:
@@ -67,118 +115,89 @@ def serving(app: Any) -> Iterator[str]:
         thread.join(timeout=5)
 
 
-def stop(process: subprocess.Popen, sig: int, timeout: float) -> None:
-    """Send `sig` to a server started by a test; kill it if it has not ended within `timeout`."""
-    process.send_signal(sig)
-    try:
-        process.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
-
-
-def free_port() -> int:
-    """A port of 127.0.0.1 free a moment ago."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 @dataclass
-class Addresses:
-    """What a started `pbsc demo` printed: the URLs it serves, and every line so far."""
+class ServedApp:
+    """The app (REST and the feedback page) served in a thread over a SessionManager of its
+    own."""
 
-    viser: str | None
-    """URL of the 3-D view (None with --no-viewer)."""
-    api: str
-    """Base URL of REST and the feedback page."""
-    lines: list[str]
+    base: str
+    """Base URL."""
+    manager: Any
+    """Its app.live.manager.SessionManager."""
+    db: Path | None
+    """Its database (None: recording off)."""
 
 
 @contextlib.contextmanager
-def printed_demo(
-    command: Sequence[str], timeout: float = 60.0, **popen: object
-) -> Iterator[tuple[subprocess.Popen, Addresses]]:
-    """Start `command` (a `pbsc demo ...`), wait for its "Ctrl-C stops." line and parse the
-    addresses it printed; on leaving, SIGTERM to its PID and wait for it."""
-    process = subprocess.Popen(
-        list(command), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen
-    )
-    lines: queue.Queue[str | None] = queue.Queue()
+def served_app(db: Path | None, cap: int = 2) -> Iterator[ServedApp]:
+    """The app over a SessionManager of `cap` sessions recording to `db`, served by `serving`;
+    on leaving, every session closed and the recorder too."""
+    from app.live.manager import SessionManager
+    from app.live.rest.app import create_app
+    from app.recording.recorder import Recorder
 
-    def read() -> None:
-        for line in process.stdout:
-            lines.put(line.rstrip("\n"))
-        lines.put(None)
-
-    threading.Thread(target=read, daemon=True).start()
-    seen: list[str] = []
+    recorder = Recorder(db)
+    manager = SessionManager(cap, recorder)
     try:
-        deadline = time.monotonic() + timeout
-        while not seen or seen[-1] != "Ctrl-C stops.":
-            line = lines.get(timeout=max(0.0, deadline - time.monotonic()))
-            if line is None:
-                raise RuntimeError("the demo exited: " + "\n".join(seen))
-            seen.append(line)
-        urls = {
-            label: re.search(r"http://\S+", line).group(0)
-            for line in seen
-            for label in ("3-D view", "feedback page")
-            if line.startswith(label)
-        }
-        yield process, Addresses(urls.get("3-D view"), urls["feedback page"], seen)
+        with serving(create_app(manager, recorder)) as base:
+            yield ServedApp(base, manager, db)
     finally:
-        stop(process, signal.SIGTERM, 20.0)
+        manager.close_all()
+        recorder.close()
 
 
-def start_demo(data: Path, *extra: str) -> tuple[subprocess.Popen, str]:
-    """`pbsc demo --no-viewer` in a subprocess on a free 127.0.0.1 port, with its SQLite under
-    `data`; (process, base URL) once it answers."""
-    port = free_port()
-    process = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "demo", "--no-viewer", "--api-port", str(port),
-         "--data", str(data), *extra],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.time() + 30
-    while time.time() < deadline and process.poll() is None:
-        try:
-            httpx.get(f"{base}/api/sessions", timeout=1)
-            return process, base
-        except httpx.TransportError:
-            time.sleep(0.1)
-    process.kill()
-    raise RuntimeError(f"the demo did not start: {process.communicate()[0]}")
+@pytest.fixture(scope="module")
+def app_in_thread(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServedApp]:
+    """`served_app` for the module, cap 2, recording to a fresh database."""
+    with served_app(tmp_path_factory.mktemp("data") / DB_NAME) as served:
+        yield served
 
 
 @dataclass
 class Demo:
+    """A `pbsc demo --no-viewer` started by `running_demo`."""
+
     base: str
-    """Base URL of the server."""
+    """Base URL of REST and the feedback page."""
+    data: Path
+    """Folder of its database."""
     output: str = ""
     """What it printed, once it has stopped."""
 
+    @property
+    def db(self) -> Path:
+        return self.data / DB_NAME
+
 
 @contextlib.contextmanager
-def running_demo(data: Path, *extra: str) -> Iterator[Demo]:
-    """`start_demo` for a `with` block; on leaving it, SIGINT, and the server must stop
-    cleanly (exit status 0)."""
-    process, base = start_demo(data, *extra)
-    demo = Demo(base)
+def running_demo(data: Path, options: DemoOptions | None = None) -> Iterator[Demo]:
+    """`pbsc demo --no-viewer` with `options`, its database under `data`, for a `with` block;
+    on leaving it, SIGINT, and the server must stop cleanly (exit status 0)."""
+    started = start_demo(replace(options or DemoOptions(), data=data, no_viewer=True))
+    demo = Demo(started.base, data)
     try:
         yield demo
     finally:
-        process.send_signal(signal.SIGINT)
-        demo.output = process.communicate(timeout=20)[0]
-    assert process.returncode == 0, demo.output
+        stop_demo(started.process, signal.SIGINT, 20.0)
+        demo.output = started.process.communicate()[0]
+    assert started.process.returncode == 0, demo.output
+
+
+@pytest.fixture(scope="module")
+def demo(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Demo]:
+    """`running_demo` for the module, with the module's DEMO_OPTIONS (a DemoOptions; none
+    given: the demo's defaults)."""
+    options = getattr(request.module, "DEMO_OPTIONS", None)
+    with running_demo(tmp_path_factory.mktemp("data"), options) as running:
+        yield running
 
 
 @pytest.fixture
-def http(server: str) -> Iterator[httpx.Client]:
-    """A client of the module's `server` (a base URL) that deletes every session after the
-    test."""
-    with httpx.Client(base_url=server, timeout=10) as client:
+def http(demo: Demo) -> Iterator[httpx.Client]:
+    """A client of the module's `demo` that deletes every session after the test."""
+    with httpx.Client(base_url=demo.base, timeout=10) as client:
         yield client
         for session in client.get("/api/sessions").json():
             client.delete(f"/api/sessions/{session['id']}")

@@ -46,8 +46,8 @@ def test_every_module_of_app_is_named_in_docs_architecture():
         module = importlib.import_module(name)
         path = Path(module.__file__).relative_to(ROOT / "app")
         # named by its path within its folder's block, or as a package by its folder
-        shown = path.parent.as_posix() + "/" if path.name == "__init__.py" else path.name
-        if not re.search(rf"(?<![\w/]){re.escape(shown)}", text):
+        shown = path.parent.name + "/" if path.name == "__init__.py" else path.name
+        if not re.search(rf"(?<!\w){re.escape(shown)}", text):
             missing.append(name)
     assert not missing, f"modules not named in docs/architecture.md: {missing}"
 

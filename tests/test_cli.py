@@ -12,10 +12,10 @@ from urllib.parse import urlsplit
 
 import httpx
 import pytest
-from conftest import free_port, printed_demo
 
 from app import __version__
 from app.cli import SUBCOMMANDS, HelpFormatter, main
+from app.tools.harness import free_port, printed_demo
 
 ALL_CPUS = ",".join(map(str, sorted(os.sched_getaffinity(0))))
 """Every CPU this process may run on: as --loop-cpus, none left for the servers."""

@@ -17,7 +17,6 @@ from collections import Counter
 import httpx
 import pytest
 import schemathesis
-from conftest import running_demo
 from hypothesis import HealthCheck, settings
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
@@ -25,6 +24,8 @@ from schemathesis.specs.openapi.checks import (
     response_schema_conformance,
     status_code_conformance,
 )
+
+from app.tools.harness import DemoOptions
 
 EXAMPLES = 40
 """Hypothesis examples per operation (14 operations): ~800 requests, ~25 s."""
@@ -42,26 +43,31 @@ does not express: a handle beyond reach, a parameter name or value LawParams ref
 the Allow header of a 405."""
 
 
+DEMO_OPTIONS = DemoOptions(max_sessions=4)
+"""The module's `demo` (conftest)."""
+
+pytestmark = pytest.mark.slow  # ~800 requests: nearly two minutes on the 2-core machine
+
+
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    """Base URL of a demo server, with a live session and a recorded trial; the tally of the
+def target(demo):
+    """The demo's base URL, a live session and a recorded trial of it; the tally of the
     statuses the fuzzer got, printed at the end."""
-    with running_demo(tmp_path_factory.mktemp("data"), "--max-sessions", "4") as demo:
-        with httpx.Client(base_url=demo.base, timeout=10) as http:
-            sid = http.post("/api/sessions", json={}).json()["id"]
-            http.post(f"/api/sessions/{sid}/trial", json={"action": "start"})
-            stopped = http.post(f"/api/sessions/{sid}/trial", json={"action": "stop"}).json()
-        live = {
-            "base": demo.base, "session_id": sid, "trial_id": stopped["trial_id"],
-            "statuses": Counter(),
-        }  # fmt: skip
-        yield live
-        print(f"\nfuzz: {sum(live['statuses'].values())} requests, statuses {live['statuses']}")
+    with httpx.Client(base_url=demo.base, timeout=10) as http:
+        sid = http.post("/api/sessions", json={}).json()["id"]
+        http.post(f"/api/sessions/{sid}/trial", json={"action": "start"})
+        stopped = http.post(f"/api/sessions/{sid}/trial", json={"action": "stop"}).json()
+    live = {
+        "base": demo.base, "session_id": sid, "trial_id": stopped["trial_id"],
+        "statuses": Counter(),
+    }  # fmt: skip
+    yield live
+    print(f"\nfuzz: {sum(live['statuses'].values())} requests, statuses {live['statuses']}")
 
 
 @pytest.fixture(scope="module")
-def api_schema(server):
-    return schemathesis.openapi.from_url(f"{server['base']}/openapi.json")
+def api_schema(target):
+    return schemathesis.openapi.from_url(f"{target['base']}/openapi.json")
 
 
 schema = schemathesis.pytest.from_fixture("api_schema")
@@ -74,18 +80,18 @@ turn = itertools.count()
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
 )
-def test_no_server_error_and_no_hang(case, server):
+def test_no_server_error_and_no_hang(case, target):
     live_ids = next(turn) % 2 == 0
     for name in ("session_id", "trial_id"):
         if live_ids and name in (case.path_parameters or {}):
-            case.path_parameters[name] = server[name]
+            case.path_parameters[name] = target[name]
     response = case.call(timeout=RESPONSE_TIMEOUT)
-    server["statuses"][response.status_code] += 1
-    with httpx.Client(base_url=server["base"], timeout=10) as http:
+    target["statuses"][response.status_code] += 1
+    with httpx.Client(base_url=target["base"], timeout=10) as http:
         if case.method == "POST" and case.path == "/api/sessions" and response.status_code == 201:
             http.delete(f"/api/sessions/{response.json()['id']}")
         if case.method == "DELETE" and response.status_code == 204:
-            server["session_id"] = http.post("/api/sessions", json={}).json()["id"]
+            target["session_id"] = http.post("/api/sessions", json={}).json()["id"]
     case.validate_response(response, checks=CHECKS)
     if 400 <= response.status_code < 500 and response.status_code != 404:
         assert response.json()["detail"], "a 4xx names what is wrong"

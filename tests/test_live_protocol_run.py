@@ -1,6 +1,7 @@
 """The study's protocol: the counterbalanced order and labels (by hand), and participants and
 their protocol over REST against a real `pbsc demo` server, every bad input a clear 4xx that
-loses nothing recorded. The full protocol in a browser is tests/test_protocol_browser.py."""
+loses nothing recorded. The full protocol in a browser is
+tests/test_live_protocol_run_browser.py."""
 
 from __future__ import annotations
 
@@ -12,7 +13,6 @@ from collections import Counter
 from contextlib import closing
 
 import pytest
-from conftest import running_demo
 
 from app.loop.conditions import (
     GROUP,
@@ -22,6 +22,7 @@ from app.loop.conditions import (
     balanced_latin_square,
 )
 from app.loop.trial import HANDS
+from app.tools.harness import DemoOptions
 from controller.params import MODES
 
 
@@ -58,12 +59,8 @@ def test_every_twelve_participants_balance_modes_positions_and_hand_order():
     assert assignment_from_json(7, 5, stored.as_json()) == stored
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    data = tmp_path_factory.mktemp("data")
-    with running_demo(data, "--max-sessions", "3") as demo:
-        demo.db = data / "pbsc.sqlite3"  # type: ignore[attr-defined]
-        yield demo
+DEMO_OPTIONS = DemoOptions(max_sessions=3)
+"""The module's `demo` (conftest)."""
 
 
 def _count(db_path, table: str) -> int:
@@ -71,10 +68,10 @@ def _count(db_path, table: str) -> int:
         return db.execute(f"SELECT COUNT(*) FROM {table}").fetchone()[0]
 
 
-def test_a_protocol_over_rest_with_every_bad_input_refused(server):
+def test_a_protocol_over_rest_with_every_bad_input_refused(demo):
     import httpx
 
-    http = httpx.Client(base_url=server.base, timeout=10)
+    http = httpx.Client(base_url=demo.base, timeout=10)
     first = http.post("/api/participants", json={"loops": 2, "rest": 0.5})
     assert first.status_code == 201, first.text
     pid = first.json()["id"]
@@ -142,12 +139,12 @@ def test_a_protocol_over_rest_with_every_bad_input_refused(server):
     # Withdrawal: a confirmation, then everything of theirs goes, logged; 410 afterwards.
     unconfirmed = http.delete(f"/api/participants/{pid}", params={"confirm": pid + 1})
     assert unconfirmed.status_code == 422 and "confirm" in unconfirmed.json()["detail"]
-    trials_before = _count(server.db, "trials")
+    trials_before = _count(demo.db, "trials")
     gone = http.delete(f"/api/participants/{pid}", params={"confirm": pid})
     assert gone.status_code == 200, gone.text
     assert gone.json()["trials"] == 2 and gone.json()["answers"] == 1
-    assert _count(server.db, "trials") == trials_before - 2
-    assert _count(server.db, "withdrawals") == 1
+    assert _count(demo.db, "trials") == trials_before - 2
+    assert _count(demo.db, "withdrawals") == 1
     for response in (
         http.get(f"/api/participants/{pid}"),
         http.post(f"/api/participants/{pid}/protocol", json={"session_id": sid}),

@@ -10,6 +10,7 @@ screenshots docs/protocol.md shows are written to DIR (docs/img/protocol in the 
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -17,38 +18,22 @@ import shutil
 import sqlite3
 import subprocess
 import sys
-import time
 from contextlib import closing
 from pathlib import Path
 
 import httpx
 import pytest
-from conftest import serving
+from conftest import wait_until
 
-from app.live.manager import SessionManager
-from app.live.rest.app import create_app
 from app.loop.conditions import assign
-from app.recording.recorder import Recorder
 from controller.params import MODES
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 LEAD = 0.5
 """How far (rad) the mouse runs ahead of the EE along the circle."""
-TRIAL_TIMEOUT = 40.0
-"""Wall seconds a trial may take before the test gives up."""
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    """(base URL, database path) of the app on a free port, served by uvicorn in a thread."""
-    db = tmp_path_factory.mktemp("data") / "pbsc.sqlite3"
-    recorder = Recorder(db)
-    manager = SessionManager(2, recorder)
-    with serving(create_app(manager, recorder)) as url:
-        yield url, db
-        manager.close_all()
-    recorder.close()
+TRIAL_TIMEOUT = 120.0
+"""Wall seconds a trial may take before the test gives up (a liveness bound)."""
 
 
 class Shots:
@@ -77,22 +62,25 @@ def _trace(page, center: list[float], radius: float, texts: list[str]) -> None:
     ee = [float(v) for v in page.get_attribute("#view", "data-x").split(",")]
     page.mouse.move(*page.evaluate(f"toScreen({ee[0]}, {ee[1]})"))
     page.mouse.down()
-    deadline = time.time() + TRIAL_TIMEOUT
-    steps = 0
-    while not page.locator("[data-comfort]").count():
-        assert time.time() < deadline, "the trial did not end"
+    steps = itertools.count(1)
+
+    def lead_or_ended() -> bool:
+        if page.locator("[data-comfort]").count():
+            return True
         ee = [float(v) for v in page.get_attribute("#view", "data-x").split(",")]
         angle = math.atan2(ee[1] - center[1], ee[0] - center[0]) - LEAD
         goal = (center[0] + radius * math.cos(angle), center[1] + radius * math.sin(angle))
         page.mouse.move(*page.evaluate(f"toScreen({goal[0]}, {goal[1]})"), steps=2)
-        steps += 1
-        if steps % 50 == 0:
+        if next(steps) % 50 == 0:
             _seen(page, texts)
+        return False
+
+    wait_until(lead_or_ended, TRIAL_TIMEOUT, "the traced trial to end", period=0.0)
     page.mouse.up()
 
 
-def test_one_participant_runs_the_whole_protocol_in_the_browser(server, browser, tmp_path):
-    base, db_path = server
+def test_one_participant_runs_the_whole_protocol_in_the_browser(app_in_thread, browser, tmp_path):
+    base, db_path = app_in_thread.base, app_in_thread.db
     http = httpx.Client(base_url=base, timeout=10)
     participant = http.post("/api/participants", json={"loops": 2, "rest": 1.0}).json()
     pid = participant["id"]

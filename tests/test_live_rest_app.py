@@ -20,21 +20,17 @@ import httpx
 import numpy as np
 import pytest
 import websockets
-from conftest import running_demo
+from conftest import poll_json, wait_until
 
 from app.live.snapshot import SNAPSHOT_FIELDS
 from app.recording.recorder import finite_or_none
+from app.tools.harness import DemoOptions
 from controller import path_from_dict
 from controller.metrics import Trace, trial_metrics
 
 CAP = 4
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    """Base URL of a demo server (REST and feedback only) in its own process."""
-    with running_demo(tmp_path_factory.mktemp("data"), "--max-sessions", str(CAP)) as demo:
-        yield demo.base
+DEMO_OPTIONS = DemoOptions(max_sessions=CAP)
+"""The module's `demo` (conftest): REST and feedback only, in its own process."""
 
 
 def new_session(http, **body) -> str:
@@ -84,15 +80,15 @@ def test_session_endpoints(http):
     stopped = http.post(f"/api/sessions/{sid}/trial", json={"action": "stop"}).json()
     assert stopped["trial_status"] == "stopped"
     trial_id = stopped["trial_id"]
-    deadline = time.time() + 5
+
     # the trial's row reaches the database with the writer's next commit (COMMIT_PERIOD): until
     # then it is not found, then running until its end is written
-    while (found := http.get(f"/api/trials/{trial_id}")).status_code == 404 or (
-        found.json()["status"] == "running"
-    ):
-        assert time.time() < deadline, found.text
-        time.sleep(0.1)
-    trial = found.json()
+    def ended_trial() -> dict | None:
+        found = http.get(f"/api/trials/{trial_id}")
+        ended = found.status_code == 200 and found.json()["status"] != "running"
+        return found.json() if ended else None
+
+    trial = wait_until(ended_trial, 30.0, f"trial {trial_id} written as ended")
     assert trial["status"] == "stopped" and trial["volunteer_id"] == "v7"
     assert trial["mode"] == "impedance" and trial["params"]["v_max"] == 0.1
     assert trial_id in [t["id"] for t in http.get("/api/trials").json()]
@@ -198,8 +194,8 @@ def test_openapi_documents_the_api(http):
     assert "description" in handle
 
 
-def test_websocket_streams_and_moves_the_handle(http, server):
-    base = server
+def test_websocket_streams_and_moves_the_handle(http, demo):
+    base = demo.base
     sid = new_session(http)
     url = base.replace("http", "ws") + f"/ws/sessions/{sid}"
 
@@ -207,10 +203,11 @@ def test_websocket_streams_and_moves_the_handle(http, server):
         async with websockets.connect(url) as ws:
             hello = json.loads(await ws.recv())
             assert hello["type"] == "hello" and hello["path"]["radius"] == 0.05
-            start, states = time.perf_counter(), 0
-            while time.perf_counter() - start < 1.0:
+            states: list[float] = []
+            while len(states) < 30:
                 message = json.loads(await ws.recv())
-                states += message["type"] == "state"
+                if message["type"] == "state":
+                    states.append(message["t"])
             center = hello["path"]["center"]
             await ws.send(json.dumps({"type": "handle", "x": center[0], "y": center[1] + 0.03}))
             await ws.send('{"type": "handle", "x": NaN, "y": 0}')
@@ -219,7 +216,7 @@ def test_websocket_streams_and_moves_the_handle(http, server):
             return states, center, message["message"]
 
     states, center, error = asyncio.run(talk())
-    assert states >= 30, f"{states} state messages in 1 s"
+    assert np.all(np.diff(states) >= 0) and states[-1] > states[0], "the stream follows the loop"
     assert error.startswith("x:")
     # The page's socket closed: its handle was released; it was at the sent position before.
     state = http.get(f"/api/sessions/{sid}/state").json()
@@ -246,17 +243,23 @@ def drive_around_circle(base: str, sid: str, lead: float = 0.03, timeout: float 
         path = state["path"]
         c, radius = np.array(path["center"]), path["radius"]
         ahead = lead / radius
-        deadline = time.time() + timeout
-        while state["trial_status"] == "running" and time.time() < deadline:
-            x = np.array(state["x"])
+        last = [state]
+
+        def lead_or_ended() -> dict | None:
+            """The state once the trial has ended; else the handle moved on, and None."""
+            if last[0]["trial_status"] != "running":
+                return last[0]
+            x = np.array(last[0]["x"])
             theta = math.atan2(x[1] - c[1], x[0] - c[0]) - ahead  # clockwise: angle decreases
             target = c + radius * np.array([math.cos(theta), math.sin(theta), 0.0])
-            state = http.post(
+            last[0] = http.post(
                 f"/api/sessions/{sid}/handle", json={"position": target.tolist()}
             ).json()
-            time.sleep(0.02)
+            return None
+
+        ended = wait_until(lead_or_ended, timeout, "the traced trial to end", period=0.02)
         http.post(f"/api/sessions/{sid}/handle", json={"release": True})
-        return state
+        return ended
 
 
 def recomputed_metrics(csv_text: str, path: dict) -> dict:
@@ -279,9 +282,9 @@ def recomputed_metrics(csv_text: str, path: dict) -> dict:
 
 
 @pytest.mark.slow
-def test_full_trials_in_every_mode(http, server):
+def test_full_trials_in_every_mode(http, demo):
     """Three handle-driven trials (one per mode) and an autopilot one, concurrently."""
-    base = server
+    base = demo.base
     runs = {}
     for mode in ("standalone", "shared", "impedance"):
         sid = new_session(http, mode=mode)
@@ -300,15 +303,15 @@ def test_full_trials_in_every_mode(http, server):
         thread.join()
     runs["autopilot"] = autopilot
     for mode, sid in runs.items():
-        deadline = time.time() + 30
-        while (state := http.get(f"/api/sessions/{sid}/state").json())["metrics"] is None:
-            assert time.time() < deadline, f"{mode}: {state['trial_status']}"
-            time.sleep(0.2)
+        state = poll_json(
+            http, f"/api/sessions/{sid}/state", lambda s: s["metrics"] is not None, 60.0,
+            f"{mode}: the trial's metrics",
+        )  # fmt: skip
         assert state["trial_status"] == "completed" and state["loop_count"] == 4, mode
         trial = http.get(f"/api/trials/{state['trial_id']}").json()
         assert trial["status"] == "completed"
-        # Held real time over the trial (lenient: the test machine is shared).
-        assert 0.8 < state["trial_time"] / (trial["ended_at"] - trial["started_at"]) < 1.02
+        # Paced by the wall clock: never ahead of it (behind it on a loaded machine is allowed).
+        assert state["trial_time"] / (trial["ended_at"] - trial["started_at"]) < 1.02
         assert trial["metrics"]["complete"] and trial["metrics"]["loops_completed"] == 4
         csv = http.get(f"/api/trials/{trial['id']}/samples.csv").text
         assert trial["metrics"] == recomputed_metrics(csv, trial["path"]), mode

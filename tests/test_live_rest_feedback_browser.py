@@ -8,31 +8,16 @@ import time
 import httpx
 import numpy as np
 import pytest
-from conftest import serving
 
-from app.live.manager import SessionManager
-from app.live.rest.app import create_app
-from app.recording.recorder import Recorder
-
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    """Base URL of the app on a free port, served by uvicorn in a thread."""
-    recorder = Recorder(tmp_path_factory.mktemp("data") / "pbsc.sqlite3")
-    manager = SessionManager(2, recorder)
-    with serving(create_app(manager, recorder)) as url:
-        yield url
-        manager.close_all()
-    recorder.close()
-
-
-def test_feedback_page_updates_and_a_drag_moves_the_handle(server, browser):
-    http = httpx.Client(base_url=server, timeout=10)
+def test_feedback_page_updates_and_a_drag_moves_the_handle(app_in_thread, browser):
+    base = app_in_thread.base
+    http = httpx.Client(base_url=base, timeout=10)
     sid = http.post("/api/sessions", json={"mode": "standalone"}).json()["id"]
     page = browser.new_page(viewport={"width": 800, "height": 600})
-    page.goto(f"{server}/feedback?session={sid}")
+    page.goto(f"{base}/feedback?session={sid}")
     page.wait_for_function("Number(document.getElementById('updates').textContent) > 0")
     start = int(page.text_content("#updates"))
     time.sleep(1.0)

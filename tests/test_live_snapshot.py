@@ -9,8 +9,8 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from app.live.rest.app import SessionState
 from app.live.rest.feedback import WS_KEYS
+from app.live.rest.sessions import SessionState
 from app.live.snapshot import (
     SNAPSHOT_FIELDS,
     Snapshot,

@@ -16,25 +16,21 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from conftest import start_demo
+from conftest import fill_to_cap, wait_until
 
-from app.live.manager import ServerFull, SessionManager, SessionNotFound
+from app.live.manager import SessionManager
 from app.live.scheduler import HELPER_PRIORITY, LOOP_PRIORITY, parse_cpus
-from app.live.session import InvalidInput, Session, SessionError
+from app.live.session import Session
+from app.live.session_api import InvalidInput, SessionError, SessionNotFound
 from app.live.transport.loop_process import LoopConfig, serve
 from app.live.transport.proxies import LoopProcesses, LoopRefused, RemoteManager
 from app.live.watchdog import WATCHDOG_STALL
 from app.recording.recorder import WRITER_NICE, Recorder
+from app.tools.harness import DemoOptions, start_demo
 from controller import ParameterError
 from controller.params import DT
 
-
-def wait_for(condition, timeout=10.0):
-    deadline = time.perf_counter() + timeout
-    while not condition():
-        assert time.perf_counter() < deadline, "timed out"
-        time.sleep(0.01)
-
+pytestmark = pytest.mark.slow
 
 # The protocol -------------------------------------------------------------------------------
 
@@ -50,16 +46,16 @@ def loops(tmp_path_factory):
 
 @pytest.fixture
 def remote(loops):
+    """A RemoteManager over `loops`; its sessions closed after the test, even a failed one."""
     manager = RemoteManager(loops, 2, "bundled")
-    yield manager
-    manager.close_all()
+    try:
+        yield manager
+    finally:
+        manager.close_all()
 
 
 def test_commands_raise_the_loop_process_refusals_as_in_process(remote):
-    session = remote.create("headless")
-    remote.create("viewer")
-    with pytest.raises(ServerFull, match="server full"):
-        remote.create("viewer")
+    _, session = fill_to_cap(remote)
     with pytest.raises(ParameterError, match="mode must be one of"):
         session.set_mode("bogus")
     with pytest.raises(InvalidInput, match="handle position is"):
@@ -81,7 +77,7 @@ def test_a_state_read_after_a_command_shows_it_and_snapshots_come_unasked(remote
     session.set_params(v_max=0.1)
     assert session.params.v_max == 0.1
     steps = session.snapshot().steps
-    wait_for(lambda: session.snapshot().steps > steps + 200)
+    wait_until(lambda: session.snapshot().steps > steps + 200, 30.0, "200 more steps")
     assert session.snapshot().rtf > 0.5
     trial_id = session.start_trial("v1", "dominant")
     assert session.snapshot().trial_status == "running"
@@ -162,7 +158,10 @@ def test_loop_cpus_keep_the_loops_there_and_everything_else_off_them(tmp_path):
     the writers' on the other CPUs, a trial recorded all the same."""
     allowed = sorted(os.sched_getaffinity(0))
     loop_cpu = allowed[-1]
-    process, base = start_demo(tmp_path, "--max-sessions", "2", "--loop-cpus", str(loop_cpu))
+    demo = start_demo(
+        DemoOptions(data=tmp_path, no_viewer=True, max_sessions=2, loop_cpus=str(loop_cpu))
+    )
+    process, base = demo.process, demo.base
     try:
         session = httpx.post(f"{base}/api/sessions", json={}).json()["id"]  # its loop thread
         trial = f"{base}/api/sessions/{session}/trial"
@@ -238,7 +237,11 @@ def fault_once(session: Session, fault) -> None:
 
 
 def assert_stopped_until_recover(sessions: list[Session], reason: str) -> None:
-    wait_for(lambda: not any(s.snapshot().safety_ok for s in sessions))
+    wait_until(
+        lambda: not any(s.snapshot().safety_ok for s in sessions),
+        30.0,
+        f"every robot stopped ({reason})",
+    )
     for session in sessions:
         assert session.snapshot().safety_message.startswith(f"watchdog: {reason}")
     time.sleep(0.1)
@@ -253,7 +256,11 @@ def assert_stopped_until_recover(sessions: list[Session], reason: str) -> None:
         assert np.linalg.norm(snap.x - x) < 3e-3
     sessions[0].recover()
     x = sessions[0].snapshot().x.copy()
-    wait_for(lambda: np.linalg.norm(sessions[0].snapshot().x - x) > 1e-3)
+    wait_until(
+        lambda: np.linalg.norm(sessions[0].snapshot().x - x) > 1e-3,
+        30.0,
+        "the recovered arm to move",
+    )
     assert not sessions[1].snapshot().safety_ok
 
 
@@ -287,7 +294,9 @@ def test_the_in_process_manager_does_not_stop_on_a_stall():
     try:
         fault_once(session, lambda: time.sleep(3 * WATCHDOG_STALL))
         steps = session.snapshot().steps
-        wait_for(lambda: session.snapshot().steps > steps + 300)
+        wait_until(
+            lambda: session.snapshot().steps > steps + 300, 30.0, "300 more steps after the stall"
+        )
         assert session.snapshot().safety_ok
     finally:
         manager.close_all()
@@ -305,7 +314,8 @@ def test_the_command_pipe_closing_stops_every_robot(watched):
 
 
 def test_killing_the_servers_stops_every_robot_and_writes_the_trial(tmp_path):
-    process, base = start_demo(tmp_path)
+    demo = start_demo(DemoOptions(data=tmp_path, no_viewer=True))
+    process, base = demo.process, demo.base
     with httpx.Client(base_url=base, timeout=10) as http:
         sid = http.post("/api/sessions", json={"autopilot": True}).json()["id"]
         trial_id = http.post(

@@ -9,7 +9,6 @@ here, so waits are generous.
 from __future__ import annotations
 
 import json
-import threading
 import time
 import urllib.request
 from collections.abc import Callable, Iterator
@@ -17,72 +16,45 @@ from collections.abc import Callable, Iterator
 import imageio.v3 as iio
 import numpy as np
 import pytest
-import uvicorn
-from conftest import free_port
+from conftest import PAGE_TIMEOUT_MS, VIEWPORT, ServedApp, served_app, wait_until
 
-from app.live.manager import SessionManager
-from app.live.rest.app import create_app
 from app.live.view.scene import HANDLE_SCALE
 from app.live.view.viewer import Viewer
-from app.recording.recorder import Recorder
+from app.tools.harness import free_port
 from robot.look import look
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-PAGE_TIMEOUT_MS = 60_000
-"""How long a tab may take to show its GUI or carry out a click: software WebGL in two other
-tabs can hold both cores of the test machine for tens of seconds (a click on the mode
-selector ran past Playwright's default 30 s in one CI run)."""
-VIEWPORT = {"width": 1280, "height": 800}
 SCREENSHOT = "/tmp/pbsc_viewer.png"
 
 
-def _wait(predicate: Callable[[], object], timeout: float, what: str) -> object:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-
 @pytest.fixture(scope="module")
-def servers() -> Iterator[tuple[Viewer, str]]:
-    """The viewer and the REST server's base URL, over one SessionManager."""
-    recorder = Recorder(None)
-    manager = SessionManager(cap=2, recorder=recorder)
-    api = uvicorn.Server(
-        uvicorn.Config(create_app(manager, recorder), port=free_port(), log_level="warning")
-    )
-    thread = threading.Thread(target=api.run, daemon=True)
-    thread.start()
-    _wait(lambda: api.started, 10.0, "the REST server")
-    api_url = f"http://127.0.0.1:{api.config.port}"
-    # the capsules: a light scene for software WebGL (the meshed look: test_look_browser.py)
-    viewer = Viewer(
-        manager, port=free_port(), feedback_url=f"{api_url}/feedback", drawn=look(meshes=False)
-    )
-    viewer.start()
-    yield viewer, api_url
-    viewer.stop()
-    api.should_exit = True
-    thread.join(timeout=5.0)
-    manager.close_all()
-    recorder.close()
+def viewer_and_app() -> Iterator[tuple[Viewer, ServedApp]]:
+    """The viewer and the app served in a thread (REST, feedback), over one SessionManager
+    (cap 2, recording off)."""
+    with served_app(None) as app:
+        # the capsules: a light scene for software WebGL (the meshed look:
+        # test_robot_look_browser.py)
+        viewer = Viewer(
+            app.manager, port=free_port(), feedback_url=f"{app.base}/feedback",
+            drawn=look(meshes=False),
+        )  # fmt: skip
+        viewer.start()
+        yield viewer, app
+        viewer.stop()
 
 
 @pytest.fixture
-def viewer(servers: tuple[Viewer, str]) -> Viewer:
-    return servers[0]
+def viewer(viewer_and_app: tuple[Viewer, ServedApp]) -> Viewer:
+    return viewer_and_app[0]
 
 
 @pytest.fixture
-def state(servers: tuple[Viewer, str]) -> Callable[[str], dict]:
+def state(viewer_and_app: tuple[Viewer, ServedApp]) -> Callable[[str], dict]:
     """GET /api/sessions/{id}/state."""
 
     def get(session_id: str) -> dict:
-        url = f"{servers[1]}/api/sessions/{session_id}/state"
+        url = f"{viewer_and_app[1].base}/api/sessions/{session_id}/state"
         with urllib.request.urlopen(url, timeout=5.0) as response:
             return json.load(response)
 
@@ -97,7 +69,7 @@ def contexts(viewer: Viewer) -> Iterator[list]:
     yield opened
     for context in opened:
         context.close()  # a no-op for a context the test closed
-    _wait(lambda: not viewer.sessions(), 10.0, "the tabs' sessions to be freed")
+    wait_until(lambda: not viewer.sessions(), 10.0, "the tabs' sessions to be freed")
 
 
 def _open_tab(contexts: list, browser, viewer: Viewer):
@@ -108,14 +80,14 @@ def _open_tab(contexts: list, browser, viewer: Viewer):
     contexts.append(context)
     page = context.new_page()
     page.goto(viewer.url)
-    new = _wait(lambda: set(viewer.sessions()) - before, 30.0, "the tab's session")
+    new = wait_until(lambda: set(viewer.sessions()) - before, 30.0, "the tab's session")
     (client_id,) = new
     return context, page, client_id, viewer.sessions()[client_id]
 
 
 def _close_tab(viewer: Viewer, context, session) -> None:
     context.close()
-    _wait(lambda: session not in viewer.manager.list(), 5.0, "the session to be freed")
+    wait_until(lambda: session not in viewer.manager.list(), 5.0, "the session to be freed")
 
 
 def _project(camera, point: np.ndarray) -> np.ndarray:
@@ -151,7 +123,7 @@ def test_page_shows_the_arm_and_its_session(contexts, browser, viewer: Viewer) -
         shot = page.screenshot(clip={"x": 100, "y": 150, "width": 700, "height": 600})
         return iio.imread(shot)[..., :3].std() > 20.0
 
-    _wait(view_spread, 20.0, "the 3-D view to show the arm (it looks blank)")
+    wait_until(view_spread, 20.0, "the 3-D view to show the arm (it looks blank)")
     page.screenshot(path=SCREENSHOT)
     _close_tab(viewer, context, session)
 
@@ -164,7 +136,9 @@ def test_mouse_drag_of_the_handle_moves_the_ee(contexts, browser, viewer: Viewer
     session.set_mode("standalone")
     page.get_by_role("button", name="Top-down").click()
     client = viewer.server.get_clients()[client_id]
-    _wait(lambda: abs(client.camera.fov - np.radians(25.0)) < 1e-3, 10.0, "the top-down camera")
+    wait_until(
+        lambda: abs(client.camera.fov - np.radians(25.0)) < 1e-3, 10.0, "the top-down camera"
+    )
     time.sleep(2.0)  # the camera report settles after the browser has moved it
     x0 = np.array(state(session.id)["x"])
     grab = _project(client.camera, x0 + np.array([0.6 * HANDLE_SCALE, 0.0, 0.0]))
@@ -172,7 +146,7 @@ def test_mouse_drag_of_the_handle_moves_the_ee(contexts, browser, viewer: Viewer
     page.mouse.move(*grab)
     page.mouse.down()
     page.mouse.move(*target, steps=6)
-    _wait(lambda: state(session.id)["handle_active"], 10.0, "the handle to be grabbed")
+    wait_until(lambda: state(session.id)["handle_active"], 10.0, "the handle to be grabbed")
     time.sleep(2.0)
     held = state(session.id)
     page.mouse.up()
@@ -180,7 +154,7 @@ def test_mouse_drag_of_the_handle_moves_the_ee(contexts, browser, viewer: Viewer
     assert pull[0] > 0.02 and abs(pull[2]) < 1e-6, f"handle moved by {pull} from the EE"
     moved = np.array(held["x"]) - x0
     assert moved @ pull / np.linalg.norm(pull) > 0.01, f"EE moved by {moved}, pulled by {pull}"
-    _wait(lambda: not state(session.id)["handle_active"], 5.0, "the handle to be released")
+    wait_until(lambda: not state(session.id)["handle_active"], 5.0, "the handle to be released")
     _close_tab(viewer, context, session)
 
 
@@ -191,7 +165,7 @@ def test_mode_switch_in_the_gui_changes_the_sessions_mode(
     assert state(session.id)["mode"] == "shared"
     page.get_by_label("Mode", exact=True).click()
     page.get_by_role("option", name="impedance").click()
-    _wait(lambda: state(session.id)["mode"] == "impedance", 10.0, "the mode to change")
+    wait_until(lambda: state(session.id)["mode"] == "impedance", 10.0, "the mode to change")
     _close_tab(viewer, context, session)
 
 
@@ -200,7 +174,7 @@ def test_tabs_get_their_own_sessions_up_to_the_cap(contexts, browser, viewer: Vi
     second, _, id_b, b = _open_tab(contexts, browser, viewer)
     assert id_a != id_b and a.id != b.id and a.station.robot is not b.station.robot
     a.set_handle(a.snapshot().x + np.array([0.0, 0.04, 0.0]))
-    _wait(lambda: a.snapshot().x[1] > 0.005, 30.0, "session a to move")
+    wait_until(lambda: a.snapshot().x[1] > 0.005, 30.0, "session a to move")
     assert abs(b.snapshot().x[1]) < 1e-4, "session b moved with a"
     third = browser.new_context(viewport=VIEWPORT)
     contexts.append(third)

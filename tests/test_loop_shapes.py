@@ -4,24 +4,16 @@ metrics; a square traced by the autopilot completes its loops."""
 
 from __future__ import annotations
 
-import time
-
 import httpx
 import numpy as np
 import pytest
-from conftest import running_demo
+from conftest import poll_json
 
 from app.loop.shapes import PATH_REACH, SHAPES, points_path, shaped_path
 from app.loop.trial import TRIAL_LOOPS
 from controller import ParameterError, Polyline
 
 HOME = np.array([0.5545, 0.0, 0.5245])
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    with running_demo(tmp_path_factory.mktemp("data")) as demo:
-        yield demo.base
 
 
 @pytest.mark.parametrize("shape", SHAPES)
@@ -52,8 +44,8 @@ def test_user_points_are_checked(points, three_d, said):
             points_path(points, HOME, three_d)
 
 
-def test_bad_paths_are_refused_with_the_reason(server):
-    with httpx.Client(base_url=server, timeout=10) as http:
+def test_bad_paths_are_refused_with_the_reason(demo):
+    with httpx.Client(base_url=demo.base, timeout=10) as http:
         sid = http.post("/api/sessions", json={}).json()["id"]
         url = f"/api/sessions/{sid}/path"
         far = {"points": [[0.5, 0.0, 0.52], [0.9, 0.0, 0.52], [0.5, 0.02, 0.52]]}
@@ -75,25 +67,24 @@ def test_bad_paths_are_refused_with_the_reason(server):
         http.delete(f"/api/sessions/{sid}")
 
 
-def test_a_trial_on_a_square_through_rest_completes_its_loops_with_metrics(server):
-    with httpx.Client(base_url=server, timeout=10) as http:
+@pytest.mark.slow
+def test_a_trial_on_a_square_through_rest_completes_its_loops_with_metrics(demo):
+    with httpx.Client(base_url=demo.base, timeout=10) as http:
         sid = http.post("/api/sessions", json={"autopilot": True}).json()["id"]
         state = http.post(f"/api/sessions/{sid}/path", json={"shape": "square"}).json()
         assert state["path"]["type"] == "polyline" and len(state["path"]["points"]) == 5
         trial_id = http.post(
             f"/api/sessions/{sid}/trial", json={"action": "start", "volunteer_id": "sq"}
         ).json()["trial_id"]
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline:
-            state = http.get(f"/api/sessions/{sid}/state").json()
-            if state["trial_status"] != "running":
-                break
-            time.sleep(0.5)
+        state = poll_json(
+            http, f"/api/sessions/{sid}/state", lambda s: s["trial_status"] != "running", 240.0,
+            "the square's trial to end",
+        )  # fmt: skip
         assert state["trial_status"] == "completed", state
-        trial = {}
-        while time.monotonic() < deadline and trial.get("metrics") is None:
-            trial = http.get(f"/api/trials/{trial_id}").json()
-            time.sleep(0.2)
+        trial = poll_json(
+            http, f"/api/trials/{trial_id}", lambda t: t["metrics"] is not None, 30.0,
+            "the square's trial's metrics",
+        )  # fmt: skip
         assert trial["path"] == state["path"]
         metrics = trial["metrics"]
         assert metrics["complete"] and metrics["loops_completed"] == TRIAL_LOOPS

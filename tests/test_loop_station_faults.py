@@ -5,6 +5,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import wait_until
 
 from app.live.manager import SessionManager
 from app.loop.station import Station
@@ -76,9 +77,7 @@ def test_the_live_session_says_why_it_stopped_and_recovers(monkeypatch):
     try:
         plant = session.station.robot.plant
         monkeypatch.setattr(plant, "measure_force", lambda: NAN3.copy())
-        deadline = time.time() + 5
-        while session.snapshot().safety_ok and time.time() < deadline:
-            time.sleep(0.02)
+        wait_until(lambda: not session.snapshot().safety_ok, 30.0, "the reflex to stop it")
         snap = session.snapshot()
         assert not snap.safety_ok and "non-finite force" in snap.safety_message
         assert np.all(np.isfinite(snap.v_s))

@@ -24,6 +24,8 @@ from app.recording.recorder import Recorder
 from controller import Circle
 from controller.params import MODES
 
+pytestmark = pytest.mark.slow
+
 nbclient = pytest.importorskip("nbclient", reason="nbclient is not installed (the test extra)")
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,6 +8,7 @@ import math
 import os
 import signal
 import sqlite3
+import subprocess
 import time
 from contextlib import closing
 from pathlib import Path
@@ -15,12 +16,13 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from conftest import start_demo
+from conftest import wait_until
 
 from app.live.manager import SessionManager
 from app.loop.samples import SAMPLE_COLUMNS
 from app.recording.recorder import Recorder, RecordingUnavailable, metrics_of
 from app.study.database import load_db
+from app.tools.harness import DemoOptions, start_demo
 from controller import Circle, LawParams
 
 CIRCLE = Circle((0.5, 0.0, 0.5), 0.05)
@@ -252,12 +254,18 @@ def test_a_full_disk_stops_recording_and_nothing_else(tmp_path):
     again.close()
 
 
+def start_plain_demo(data: Path) -> tuple[subprocess.Popen, str]:
+    """`pbsc demo --no-viewer` recording under `data`: (process, base URL) once it answers."""
+    demo = start_demo(DemoOptions(data=data, no_viewer=True))
+    return demo.process, demo.base
+
+
 @pytest.mark.slow
 def test_sigkill_loses_at_most_half_a_second(tmp_path):
     """The servers and the loop process (which holds the recorder) killed at once; the writer
     process writes what it received. (The servers alone killed: the loop process ends the
-    trial 'stopped' itself, tests/test_loop_process.py.)"""
-    process, base = start_demo(tmp_path)
+    trial 'stopped' itself, tests/test_live_transport_loop_process.py.)"""
+    process, base = start_plain_demo(tmp_path)
     try:
         with httpx.Client(base_url=base, timeout=10) as http:
             sid = http.post("/api/sessions", json={"autopilot": True}).json()["id"]
@@ -280,7 +288,7 @@ def test_sigkill_loses_at_most_half_a_second(tmp_path):
     ).fetchone()
     db.close()
     assert trial_time - last_t <= 0.5, f"lost {trial_time - last_t:.3f} s"
-    process, base = start_demo(tmp_path)
+    process, base = start_plain_demo(tmp_path)
     try:
         trial = httpx.get(f"{base}/api/trials/{trial_id}").json()
         assert trial["status"] == "interrupted" and trial["samples"] == count
@@ -301,9 +309,7 @@ def test_a_dead_writer_stops_recording_and_nothing_else(tmp_path):
     recorder.append(trial_id, circle_rows(100))
     assert recorder.flush() and recorder.ok
     recorder._writer.send_signal(signal.SIGKILL)
-    deadline = time.monotonic() + 5.0
-    while recorder.ok and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_until(lambda: not recorder.ok, 30.0, "the recorder to notice its writer's end")
     assert not recorder.ok and "writer process ended" in recorder.message
     recorder.append(trial_id, circle_rows(10))  # dropped, no error
     assert not recorder.flush(timeout=0.1)

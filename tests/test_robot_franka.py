@@ -16,18 +16,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_port, stop
+from conftest import wait_until
 
 pf = pytest.importorskip("pylibfranka", reason="pylibfranka is not installed (pip install .[test])")
 if shutil.which("franky-sim") is None:
     pytest.skip("franky-sim is not installed (pip install .[test])", allow_module_level=True)
 
+from app.tools.harness import free_port, stop_demo  # noqa: E402
 from robot.franka import COMMAND_PORT, FrankaConnectionError, FrankaRobot, person_force  # noqa: E402
 from robot.params import FrankaParams  # noqa: E402
 from robot.robot import Robot  # noqa: E402
 from robot.seam import Arm  # noqa: E402
 
-pytestmark = pytest.mark.franka
+pytestmark = [pytest.mark.franka, pytest.mark.slow]
 
 SIM = FrankaParams(enforce_realtime=False, load_mass=0.0, bias_samples=20)
 """For franky-sim: no real-time kernel here, and its MuJoCo arm carries no cuff (a load set
@@ -87,7 +88,7 @@ def sim() -> Iterator[str]:
     """The address of a franky-sim shared by this module's tests (one client at a time)."""
     process, host = start_sim()
     yield host
-    stop(process, signal.SIGINT, 10.0)
+    stop_demo(process, signal.SIGINT, 10.0)
 
 
 @pytest.fixture
@@ -249,7 +250,7 @@ def test_killing_the_controlling_process_mid_motion_leaves_the_arm_at_rest() -> 
         assert np.abs(later.dq).max() < 1e-3
         assert np.abs(np.subtract(later.O_T_EE, first.O_T_EE)[12:15]).max() < 1e-4
     finally:
-        stop(process, signal.SIGINT, 10.0)
+        stop_demo(process, signal.SIGINT, 10.0)
 
 
 def call(base: str, method: str, path: str, body: dict | None = None) -> dict:
@@ -261,6 +262,12 @@ def call(base: str, method: str, path: str, body: dict | None = None) -> dict:
                                      headers={"Content-Type": "application/json"})  # fmt: skip
     with urllib.request.urlopen(request, timeout=30) as response:
         return json.loads(response.read())
+
+
+def ended(state: dict) -> dict | None:
+    """The state once its trial has ended, else None; the arm must stay safe meanwhile."""
+    assert state["safety_ok"], state["safety_message"]
+    return state if state["trial_status"] != "running" else None
 
 
 def test_pbsc_demo_drives_the_arm_a_trial_in_each_mode_over_rest(sim: str, tmp_path: Path):
@@ -292,23 +299,19 @@ def test_pbsc_demo_drives_the_arm_a_trial_in_each_mode_over_rest(sim: str, tmp_p
         for mode in ("standalone", "shared", "impedance"):
             call(base, "POST", f"/api/sessions/{sid}/mode", {"mode": mode})
             call(base, "POST", f"/api/sessions/{sid}/trial", {"action": "start"})
-            deadline = time.monotonic() + 120.0
-            while True:
-                state = call(base, "GET", f"/api/sessions/{sid}/state")
-                assert state["safety_ok"], state["safety_message"]
-                if state["trial_status"] != "running":
-                    break
-                assert time.monotonic() < deadline, f"{mode}: {state['loops']:.2f} loops in 120 s"
-                time.sleep(0.5)
+            state = wait_until(
+                lambda: ended(call(base, "GET", f"/api/sessions/{sid}/state")), 120.0,
+                f"{mode}: the trial to end",
+            )  # fmt: skip
             assert state["trial_status"] == "completed", (mode, state["trial_status"])
             trial_id = state["trial_id"]
-            deadline = time.monotonic() + 30.0
-            while (metrics := call(base, "GET", f"/api/trials/{trial_id}").get("metrics")) is None:
-                assert time.monotonic() < deadline
-                time.sleep(0.5)
+            metrics = wait_until(
+                lambda t=trial_id: call(base, "GET", f"/api/trials/{t}").get("metrics"), 30.0,
+                f"{mode}: the trial's metrics",
+            )  # fmt: skip
             assert metrics["complete"] and metrics["loops_completed"] == 4, (mode, metrics)
     finally:
-        stop(server, signal.SIGINT, 30.0)
+        stop_demo(server, signal.SIGINT, 30.0)
 
 
 def test_pbsc_demo_with_an_unreachable_arm_says_so_in_one_line_and_exits_2(tmp_path: Path):

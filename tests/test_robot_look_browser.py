@@ -13,24 +13,24 @@ from __future__ import annotations
 
 import os
 import shutil
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from conftest import free_port
-from test_viewer_browser import PAGE_TIMEOUT_MS, VIEWPORT
+from conftest import PAGE_TIMEOUT_MS, VIEWPORT, wait_until
 
 import robot.look
 from app.live.manager import SessionManager
 from app.live.view.viewer import Viewer
 from app.recording.recorder import Recorder
+from app.tools.harness import free_port
 from robot.model import franky_assets
 
 pytestmark = [
     pytest.mark.browser,
+    pytest.mark.slow,
     pytest.mark.skipif(
         franky_assets() is None,
         reason='franky-sim\'s assets are not installed (pip install "pbsc[meshes]")',
@@ -65,16 +65,18 @@ def _settled_screenshot(browser, viewer: Viewer) -> np.ndarray:
         page.get_by_text("Law parameters").wait_for(timeout=PAGE_TIMEOUT_MS)
         page.add_style_tag(content=HIDE_NOTICE)
         # Software WebGL: the meshes take seconds to arrive and render; the arm stays still.
-        previous = None
-        deadline = time.monotonic() + SETTLE_SECONDS
-        while time.monotonic() < deadline:
-            shot = iio.imread(page.screenshot())[..., :3]
-            if previous is not None and shot[ARM_REGION].std() > 20.0:
-                if np.abs(shot.astype(float) - previous).mean() < 0.5:
-                    return shot
-            previous = shot.astype(float)
-            time.sleep(0.5)
-        raise AssertionError(f"the 3-D view did not render and settle within {SETTLE_SECONDS} s")
+        shots: list[np.ndarray] = []
+
+        def settled() -> bool:
+            """A new screenshot (the last two kept): the arm drawn, and no change since the
+            last."""
+            shots[:] = [*shots[-1:], iio.imread(page.screenshot())[..., :3]]
+            if len(shots) < 2 or shots[-1][ARM_REGION].std() <= 20.0:
+                return False
+            return np.abs(shots[-1].astype(float) - shots[-2].astype(float)).mean() < 0.5
+
+        wait_until(settled, SETTLE_SECONDS, "the 3-D view to render and settle", 0.5)
+        return shots[-1]
     finally:
         context.close()
 

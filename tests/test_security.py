@@ -20,10 +20,11 @@ import websockets
 from conftest import running_demo
 
 from app.live.demo import access, is_loopback
+from app.tools.harness import DemoOptions
 
 TOKEN = "s3cret-t0ken_for.tests"
 ROOT = Path(__file__).resolve().parents[1]
-ASSETS = ROOT / "app" / "live" / "web_assets"
+ASSETS = ROOT / "app" / "live" / "rest" / "web_assets"
 
 
 # The policy ---------------------------------------------------------------------------------
@@ -68,9 +69,10 @@ def test_empty_token_is_refused(tmp_path, capsys):
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    """Base URL of a demo server on 127.0.0.1 started with --token TOKEN, and its output."""
-    with running_demo(tmp_path_factory.mktemp("data"), "--token", TOKEN) as demo:
+def demo_url(tmp_path_factory):
+    """Base URL of a demo server on 127.0.0.1 started with --token TOKEN; what it printed must
+    name the token's origin and not the token."""
+    with running_demo(tmp_path_factory.mktemp("data"), DemoOptions(token=TOKEN)) as demo:
         yield demo.base
     assert "access token: the one given with --token" in demo.output
     assert TOKEN not in demo.output
@@ -81,8 +83,8 @@ def bearer(token: str = TOKEN) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def session_id(server):
-    with httpx.Client(base_url=server, timeout=10, headers=bearer()) as http:
+def session_id(demo_url):
+    with httpx.Client(base_url=demo_url, timeout=10, headers=bearer()) as http:
         sid = http.post("/api/sessions", json={}).json()["id"]
         yield sid
         http.delete(f"/api/sessions/{sid}")
@@ -117,16 +119,16 @@ REFUSED = [
         ("GET", "/no/such/page"),
     ],
 )
-def test_without_the_token_401(server, session_id, method, path, headers, params):
-    url = server + path.replace("{sid}", session_id)
+def test_without_the_token_401(demo_url, session_id, method, path, headers, params):
+    url = demo_url + path.replace("{sid}", session_id)
     response = httpx.request(method, url, headers=headers, params=params, timeout=10)
     assert response.status_code == 401, response.text
     assert response.json()["detail"].startswith("token: missing or wrong")
     assert response.headers["www-authenticate"] == "Bearer"
 
 
-def test_with_the_token_200(server, session_id):
-    with httpx.Client(base_url=server, timeout=10) as http:
+def test_with_the_token_200(demo_url, session_id):
+    with httpx.Client(base_url=demo_url, timeout=10) as http:
         for auth in ({"headers": bearer()}, {"params": {"token": TOKEN}}):
             sessions = http.get("/api/sessions", **auth)
             assert sessions.status_code == 200 and session_id in sessions.text
@@ -144,17 +146,17 @@ def test_with_the_token_200(server, session_id):
         assert "401" in spec["paths"]["/api/sessions"]["get"]["responses"]
 
 
-def ws_url(server: str, path: str) -> str:
-    return server.replace("http", "ws", 1) + path
+def ws_url(base: str, path: str) -> str:
+    return base.replace("http", "ws", 1) + path
 
 
 @pytest.mark.parametrize(
     ("query", "headers"),
     [("", {}), ("?token=wrong", {}), ("", bearer("wrong")), (f"?token={TOKEN}x", {})],
 )
-def test_websocket_without_the_token_is_refused(server, session_id, query, headers):
+def test_websocket_without_the_token_is_refused(demo_url, session_id, query, headers):
     async def connect():
-        url = ws_url(server, f"/ws/sessions/{session_id}{query}")
+        url = ws_url(demo_url, f"/ws/sessions/{session_id}{query}")
         with pytest.raises(websockets.InvalidStatus) as refused:
             async with websockets.connect(url, additional_headers=headers):
                 pass
@@ -166,9 +168,9 @@ def test_websocket_without_the_token_is_refused(server, session_id, query, heade
 
 
 @pytest.mark.parametrize(("query", "headers"), [(f"?token={TOKEN}", {}), ("", bearer())])
-def test_websocket_with_the_token_streams(server, session_id, query, headers):
+def test_websocket_with_the_token_streams(demo_url, session_id, query, headers):
     async def hello():
-        url = ws_url(server, f"/ws/sessions/{session_id}{query}")
+        url = ws_url(demo_url, f"/ws/sessions/{session_id}{query}")
         async with websockets.connect(url, additional_headers=headers) as ws:
             return json.loads(await ws.recv()), json.loads(await ws.recv())
 
@@ -219,8 +221,8 @@ TRAVERSALS = [
 
 
 @pytest.mark.parametrize("target", TRAVERSALS)
-def test_path_traversal_gets_4xx_and_no_file(server, target):
-    status, body = raw_get(server, target)
+def test_path_traversal_gets_4xx_and_no_file(demo_url, target):
+    status, body = raw_get(demo_url, target)
     assert 400 <= status < 500, (status, body[:200])
     assert "[project]" not in body and "root:" not in body and "def create_app" not in body
     if status != 404:
@@ -230,27 +232,28 @@ def test_path_traversal_gets_4xx_and_no_file(server, target):
 @pytest.mark.parametrize(
     "target", ["/assets/../api/sessions", "/assets/%2e%2e/api/sessions", "/docs/../api/sessions"]
 )
-def test_open_paths_do_not_reach_the_api(server, session_id, target):
+def test_open_paths_do_not_reach_the_api(demo_url, session_id, target):
     """The paths served without the token are matched as written: `..` does not leave them."""
-    status, body = raw_get(server, target, token=False)
+    status, body = raw_get(demo_url, target, token=False)
     assert status in (401, 404) and session_id not in body
 
 
 @pytest.mark.parametrize("session", ["../../etc/passwd", "..%2f..%2fpyproject.toml", "/etc"])
-def test_feedback_session_is_not_a_path(server, session):
+def test_feedback_session_is_not_a_path(demo_url, session):
     """The page is one fixed file; its `session` is read by its script, never by the server."""
-    status, body = raw_get(server, f"/feedback?token={TOKEN}&session={session}")
+    status, body = raw_get(demo_url, f"/feedback?token={TOKEN}&session={session}")
     assert status == 200
     assert body == (ASSETS / "feedback.html").read_text()
 
 
-def test_the_assets_are_served(server):
-    status, body = raw_get(server, "/assets/feedback.js")
+def test_the_assets_are_served(demo_url):
+    status, body = raw_get(demo_url, "/assets/feedback.js")
     assert status == 200 and body == (ASSETS / "feedback.js").read_text()
 
 
 @pytest.mark.browser
-def test_feedback_page_passes_its_token_to_the_websocket(server, session_id):
+@pytest.mark.slow
+def test_feedback_page_passes_its_token_to_the_websocket(demo_url, session_id):
     """In Chromium: the page opened with ?token= streams; the same page without it is a 401."""
     sync_api = pytest.importorskip("playwright.sync_api")
     with sync_api.sync_playwright() as p:
@@ -259,9 +262,9 @@ def test_feedback_page_passes_its_token_to_the_websocket(server, session_id):
         )
         try:
             page = browser.new_page()
-            page.goto(f"{server}/feedback?session={session_id}&token={TOKEN}")
+            page.goto(f"{demo_url}/feedback?session={session_id}&token={TOKEN}")
             page.wait_for_function("Number(document.getElementById('updates').textContent) > 5")
             assert page.text_content("#status") == "live"
-            assert page.goto(f"{server}/feedback?session={session_id}").status == 401
+            assert page.goto(f"{demo_url}/feedback?session={session_id}").status == 401
         finally:
             browser.close()

@@ -17,11 +17,14 @@ import time
 
 import pandas as pd
 import pytest
+from conftest import wait_until
 
 from app.study import sweep
 from app.study.grid import load_grid
 from app.study.statistics import PAPER_TABLE1, trials_frame
 from controller.params import MODES
+
+pytestmark = pytest.mark.slow  # every test here runs a sweep, or its command
 
 GRID = {"volunteers": 2, "seed": 3, "params": {"rho_min": [0.01, 0.03]}}
 """The issue's sweep: 2 values of rho_min on 2 volunteers (2 loops a trial to stay short)."""
@@ -119,11 +122,13 @@ def test_a_sweep_killed_with_sigkill_resumes_and_loses_at_most_the_running_trial
     command = [sys.executable, "-m", "app.cli", "sweep", grid, "--out", str(out), "--loops", "2"]
     child = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL)  # fmt: skip
-    deadline = time.monotonic() + 120.0
     parts = out / "parts"
-    while time.monotonic() < deadline and len(list(parts.glob("*/*.parquet"))) < 3:
+
+    def three_parts() -> bool:
         assert child.poll() is None, "the sweep ended before it was killed"
-        time.sleep(0.05)
+        return len(list(parts.glob("*/*.parquet"))) >= 3
+
+    wait_until(three_parts, 120.0, "the sweep to write 3 trials")
     os.kill(child.pid, signal.SIGKILL)
     child.wait()
     kept = len(list(parts.glob("*/*.parquet"))) + 6 * len(list((out / "cells").glob("*.json")))
@@ -203,9 +208,7 @@ def test_a_sweep_on_dask_scheduler_and_worker_processes_gives_the_same_trials(se
     )  # fmt: skip
     worker = None
     try:
-        deadline = time.monotonic() + 60.0
-        while not file.exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
+        wait_until(file.exists, 60.0, "the dask scheduler's file")
         address = json.loads(file.read_text())["address"]
         worker = subprocess.Popen(["dask", "worker", address, "--nworkers", "1", "--nthreads",
                                    "2", "--no-dashboard"], **common)  # fmt: skip

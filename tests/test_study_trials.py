@@ -64,6 +64,7 @@ def test_the_protocol_is_volunteers_x_hands_x_modes():
     }
 
 
+@pytest.mark.slow
 def test_results_are_identical_serially_with_joblib_and_on_a_dask_cluster():
     from dask.distributed import LocalCluster
 

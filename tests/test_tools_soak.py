@@ -13,13 +13,15 @@ import time
 
 import numpy as np
 import pytest
+from conftest import wait_until
 
 from app.cli import main
 from app.live.manager import SessionManager
 from app.loop.samples import COLUMN, SAMPLE_COLUMNS
-from app.loop.station import study_circle
 from app.recording.recorder import Recorder
+from app.tools.harness import READY_LINE, DemoOptions
 from app.tools.soak import SampleCheck, SoakError, _start_server, check_samples
+from controller.paths import study_circle
 from robot.kinematics import Kinematics
 from robot.model import HOME_Q, resolve_model
 from robot.robot import Robot
@@ -44,7 +46,7 @@ def _rows(n: int) -> np.ndarray:
 def _record(tmp_path, trials: dict[str, np.ndarray]):
     """Each session's rows as one trial in a real database; its path."""
     recorder = Recorder(tmp_path / "pbsc.sqlite3")
-    path = study_circle(Robot())
+    path = study_circle(Robot().ee_home)
     for session_id, rows in trials.items():
         trial_id = recorder.begin_trial(
             session_id, "p01", "dominant", "shared", {"v_max": V_MAX}, path.as_dict()
@@ -111,7 +113,7 @@ def test_bad_arguments_exit_2(capsys):
 def test_a_server_that_cannot_start_is_reported_with_the_end_of_its_log(tmp_path):
     # The soak's folder may be temporary: the message carries what the server said.
     with pytest.raises(SoakError, match=r"(?s)did not start \(status 2\).*--max-sessions = 0"):
-        _start_server(tmp_path, 0, "bundled")
+        _start_server(DemoOptions(data=tmp_path, max_sessions=0))
 
 
 @pytest.mark.slow
@@ -150,19 +152,19 @@ def test_a_server_killed_during_the_run_ends_the_soak_with_its_status(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        server = None
-        deadline = time.monotonic() + 60
-        while server is None and time.monotonic() < deadline:
-            time.sleep(0.5)
+
+        def server_pid() -> int | None:
             found = subprocess.run(
                 ["pgrep", "-P", str(soak.pid), "-f", "app.cli demo"], capture_output=True, text=True
             ).stdout.split()
-            server = int(found[0]) if found else None
-        assert server is not None, "the soak started no server"
+            return int(found[0]) if found else None
+
+        server = wait_until(server_pid, 60.0, "the soak's server")
         log = tmp_path / "server.log"
-        while "Ctrl-C stops." not in (log.read_text() if log.exists() else ""):
-            assert time.monotonic() < deadline, "the server did not come up"
-            time.sleep(0.5)
+        wait_until(
+            lambda: READY_LINE in (log.read_text() if log.exists() else ""), 60.0,
+            "the soak's server to come up",
+        )  # fmt: skip
         time.sleep(5)  # the sessions exist and are driven
         os.kill(server, signal.SIGKILL)
         out, err = soak.communicate(timeout=60)

@@ -14,7 +14,11 @@ import venv
 from pathlib import Path
 
 import httpx
-from conftest import free_port, printed_demo
+import pytest
+
+from app.tools.harness import free_port, printed_demo
+
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ("controller", "robot", "app", "pyproject.toml", "README.md")
@@ -56,7 +60,7 @@ def test_a_wheel_installed_in_a_fresh_venv_serves_the_feedback_and_viser_pages(t
     assert Path(where[1]).is_file()
     command = [env_dir / "bin" / "pbsc", "demo", "--viser-port", str(free_port()),
                "--api-port", str(free_port()), "--data", tmp_path / "data"]  # fmt: skip
-    with printed_demo([str(c) for c in command], cwd=tmp_path) as (_, printed):
+    with printed_demo(command, cwd=tmp_path) as (_, printed):
         page = httpx.get(f"{printed.api}/feedback", timeout=10)
         assert page.status_code == 200 and "feedback.js" in page.text
         script = httpx.get(f"{printed.api}/assets/feedback.js", timeout=10)

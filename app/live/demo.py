@@ -9,11 +9,11 @@ Bound to another address than loopback, the REST API, the feedback WebSocket and
 page require an access token (`--token`, or one generated and printed), given as
 `Authorization: Bearer TOKEN` or `?token=TOKEN`; `--token` on loopback requires it there too.
 
-Every browser tab on the Viser server gets its own session (robot, 1 kHz loop, trial). The
-sessions and their loop run in processes of their own (app.live.transport.loop_process; by default one
-per session: `--loop-processes`), which share no interpreter with the servers here. Trials go
-to DATA/pbsc.sqlite3. Ctrl-C (SIGINT) or SIGTERM stops it: sessions end (running trials
-'stopped') and every recorded sample is written before exit.
+Every browser tab on the Viser server gets its own session (robot, 1 kHz loop, trial). The sessions
+and their loop run in processes of their own (app.live.transport.loop_process; by default one per
+session: `--loop-processes`), which share no interpreter with the servers here. Trials go to
+DATA/pbsc.sqlite3. Ctrl-C (SIGINT) or SIGTERM stops it: sessions end (running trials 'stopped') and
+every recorded sample is written before exit.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ import signal
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 from urllib.parse import quote
 
 import uvicorn
@@ -42,6 +43,31 @@ from robot.robot import Robot
 DB_NAME = "pbsc.sqlite3"
 
 
+SHARED_OPTIONS: dict[str, dict[str, Any]] = {
+    "--model": {
+        "default": "bundled", "help": 'FR3 model: "bundled", "menagerie" or an MJCF path',
+    },
+    "--loop-processes": {
+        "type": int, "metavar": "N",
+        "help": "processes the sessions' 1 kHz loops run in, the sessions shared out over them "
+        "(default: one per session, --max-sessions; 1 with --robot franka)",
+    },
+    "--loop-cpus": {
+        "metavar": "CPUS",
+        "help": "keep these CPUs (e.g. 1, 2,3 or 2-3) for the loop processes, and run the "
+        "servers and the recording writers on the others (default: any CPU; docs/live.md)",
+    },
+}  # fmt: skip
+"""The options a command that starts `pbsc demo` (`pbsc soak`) takes and passes on: keyword
+arguments of `add_argument`, defined here once."""
+
+
+def add_shared_option(parser: argparse.ArgumentParser, flag: str, **changes: Any) -> None:
+    """Add `flag` of SHARED_OPTIONS to `parser`; `changes` replace its keyword arguments (a
+    help worded for the command that passes it on)."""
+    parser.add_argument(flag, **{**SHARED_OPTIONS[flag], **changes})
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="address both servers bind to")
     parser.add_argument("--viser-port", type=int, default=8080, help="port of the 3-D view")
@@ -49,22 +75,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--data", type=Path, default=Path("data"), help=f"folder of the database {DB_NAME}"
     )
-    parser.add_argument(
-        "--model", default="bundled", help='FR3 model: "bundled", "menagerie" or an MJCF path'
-    )
+    add_shared_option(parser, "--model")
     parser.add_argument(
         "--max-sessions", type=int, default=4, help="session cap (browser tabs + headless)"
     )
-    parser.add_argument(
-        "--loop-processes", type=int, metavar="N",
-        help="processes the sessions' 1 kHz loops run in, the sessions shared out over them "
-        "(default: one per session, --max-sessions; 1 with --robot franka)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--loop-cpus", metavar="CPUS",
-        help="keep these CPUs (e.g. 1, 2,3 or 2-3) for the loop processes, and run the servers "
-        "and the recording writers on the others (default: any CPU; docs/live.md)",
-    )  # fmt: skip
+    add_shared_option(parser, "--loop-processes")
+    add_shared_option(parser, "--loop-cpus")
     parser.add_argument(
         "--robot", choices=("sim", "franka"), default="sim",
         help="sim: a simulated FR3 per session (default); franka: one real FR3 (docs/franka.md)",

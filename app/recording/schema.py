@@ -7,7 +7,7 @@
 
 plus an index on samples(trial_id, k). The study's engineers read this layout directly, and
 databases written by earlier versions open unchanged, so it is kept exactly: the CREATE text
-below is what SQLite stores in sqlite_master (tests/test_recording.py holds a copy of it).
+below is what SQLite stores in sqlite_master (tests/test_recording_recorder.py holds a copy of it).
 """
 
 from __future__ import annotations

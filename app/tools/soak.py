@@ -29,7 +29,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -44,9 +43,10 @@ from typing import Any
 import numpy as np
 from websockets.asyncio.client import connect
 
-from app.live.demo import DB_NAME, split_cpus
+from app.live.demo import DB_NAME, add_shared_option, split_cpus
 from app.loop.trial import HANDS
 from app.recording.reader import Reader
+from app.tools.harness import DemoNotStarted, DemoOptions, DemoProcess, start_demo, stop_demo
 from controller.errors import PbscError
 from controller.params import MODES
 
@@ -157,12 +157,6 @@ class SessionRun:
     """Longest wall time between two feedback messages (s)."""
 
 
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 class Client:
     """Blocking JSON REST calls to the server at `base` (run in worker threads)."""
 
@@ -189,54 +183,23 @@ class Client:
         return await asyncio.to_thread(self.call, method, path, body)
 
 
-def _start_server(
-    data: Path,
-    sessions: int,
-    model: str,
-    loop_processes: int | None = None,
-    loop_cpus: str | None = None,
-) -> tuple[subprocess.Popen, str, str]:
-    """`pbsc demo` (with Viser) in a subprocess on free ports, output to data/server.log;
-    (process, REST base URL, Viser URL) once REST answers."""
-    api, viser = _free_port(), _free_port()
-    options = [] if loop_processes is None else ["--loop-processes", str(loop_processes)]
-    if loop_cpus is not None:
-        options += ["--loop-cpus", loop_cpus]
-    with open(data / "server.log", "w") as log:
-        process = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "demo", "--api-port", str(api), "--viser-port",
-             str(viser), "--data", str(data), "--max-sessions", str(sessions), "--model", model,
-             *options],
-            stdout=log, stderr=subprocess.STDOUT, text=True,
-        )  # fmt: skip
-    client = Client(f"http://127.0.0.1:{api}")
-    deadline = time.monotonic() + START_TIMEOUT
-    while time.monotonic() < deadline and process.poll() is None:
+def _start_server(options: DemoOptions) -> DemoProcess:
+    """`pbsc demo` with `options` (its data folder given; with Viser) in a subprocess on free
+    ports, output to server.log in the data folder; once REST answers."""
+    assert options.data is not None
+    with open(options.data / "server.log", "w") as log:
         try:
-            client.call("GET", "/api/sessions")
-            return process, client.base, f"http://127.0.0.1:{viser}"
-        except SoakError:
-            time.sleep(0.2)
-    status = _stop_server(process)
-    raise SoakError(f"the demo did not start (status {status}); {_log_tail(data)}")
+            return start_demo(options, log, START_TIMEOUT)
+        except DemoNotStarted as error:
+            raise SoakError(
+                f"the demo did not start (status {error.status}); {_log_tail(options.data)}"
+            ) from None
 
 
 def _log_tail(data: Path, lines: int = 15) -> str:
     """The end of the server's log, for an error message (a temporary `data` folder goes)."""
     text = (data / "server.log").read_text(errors="replace").rstrip().splitlines()[-lines:]
     return "the end of its log:\n" + "\n".join("    " + line for line in text)
-
-
-def _stop_server(process: subprocess.Popen) -> int:
-    """SIGTERM (the demo writes every sample, then exits); SIGKILL if it hangs. Its status."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(STOP_TIMEOUT)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-    return process.returncode
 
 
 async def _drive_trials(client: Client, run: SessionRun, index: int, stop_at: float) -> None:
@@ -508,7 +471,14 @@ def soak(
     from robot.model import resolve_model
 
     kinematics = Kinematics(resolve_model(model))
-    process, base, viser_url = _start_server(data, sessions, model, loop_processes, loop_cpus)
+    demo = _start_server(
+        DemoOptions(
+            data=data, model=model, max_sessions=sessions, loop_processes=loop_processes,
+            loop_cpus=loop_cpus,
+        )
+    )  # fmt: skip
+    process, base, viser_url = demo.process, demo.base, demo.viser
+    assert viser_url is not None  # with Viser
     loops = sum(_is_loop_process(child) for child in _children(process.pid))
     load_start = os.getloadavg()
     idle_start, cpu_start, wall_start = _machine_idle(), _cpu_ticks(process.pid), time.time()
@@ -526,7 +496,7 @@ def soak(
             f"{error}\nthe server had exited (status {process.returncode}); {_log_tail(data)}"
         ) from None
     finally:
-        status = _stop_server(process)
+        status = stop_demo(process, signal.SIGTERM, STOP_TIMEOUT)
     capacity = (time.time() - wall_start) * (os.cpu_count() or 1)
     busy = min(max(1.0 - (_machine_idle() - idle_start) / capacity, 0.0), 1.0)
     checks = check_samples(data / DB_NAME, kinematics.lower, kinematics.upper)
@@ -559,18 +529,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="make N of the sessions real Viser tabs in Chromium (software WebGL: each costs "
         "most of a core)",
     )  # fmt: skip
-    parser.add_argument(
-        "--loop-processes", type=int, metavar="N",
+    add_shared_option(
+        parser, "--loop-processes",
         help="the server's loop processes (default: pbsc demo's, one per session)",
     )  # fmt: skip
-    parser.add_argument(
-        "--loop-cpus", metavar="CPUS",
+    add_shared_option(
+        parser, "--loop-cpus",
         help="pbsc demo --loop-cpus: the loops' CPUs (e.g. 1), the servers on the others "
         "(default: any CPU)",
     )  # fmt: skip
-    parser.add_argument(
-        "--model", default="bundled", help='FR3 model: "bundled", "menagerie" or an MJCF path'
-    )
+    add_shared_option(parser, "--model")
     parser.add_argument(
         "--data", type=Path, default=None,
         help=f"keep the database ({DB_NAME}) and server.log in this folder (default: a "
