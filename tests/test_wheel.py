@@ -1,8 +1,10 @@
 """A built wheel, installed (not editable) in a fresh virtual environment, serves the feedback
 page and the Viser page: web_assets and the bundled model ship as package data.
 
-The venv sees the system's packages (so nothing is downloaded), which on a development machine
-include pbsc installed editable: the test proves that the venv imports its own copy.
+The venv sees the packages of the interpreter running the tests, wherever they are installed
+(the system's, or a user's virtual environment: `parent_site_packages`), so nothing is
+downloaded; they include pbsc installed editable, and the test proves that the venv imports its
+own copy.
 """
 
 from __future__ import annotations
@@ -22,6 +24,12 @@ pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ("controller", "robot", "app", "pyproject.toml", "README.md")
+
+
+def parent_site_packages() -> list[str]:
+    """The site-packages folders of the interpreter running the tests (a venv's and, if it sees
+    them, its base's), in its own order."""
+    return [entry for entry in sys.path if Path(entry).name in ("site-packages", "dist-packages")]
 
 
 def run(*command: str | Path, cwd: Path) -> str:
@@ -47,14 +55,18 @@ def test_a_wheel_installed_in_a_fresh_venv_serves_the_feedback_and_viser_pages(t
     run(sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", wheels, source, cwd=tmp_path)
     (wheel,) = wheels.glob("pbsc-*.whl")
     env_dir = tmp_path / "venv"
-    venv.EnvBuilder(system_site_packages=True, with_pip=False).create(env_dir)
+    venv.EnvBuilder(with_pip=False).create(env_dir)
     python = env_dir / "bin" / "python"
-    # pip of the system, told to install into the venv; the dependencies are the system's.
+    site = env_dir / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}"
+    # The venv's own site-packages first, then the test interpreter's (a .pth adds each folder
+    # to sys.path, but does not run the .pth files in it, such as the editable pbsc's finder).
+    (site / "site-packages" / "parent.pth").write_text("\n".join(parent_site_packages()) + "\n")
+    # pip of the test interpreter, told to install into the venv; the dependencies are found
+    # in the folders of parent.pth, so nothing is downloaded.
     run(sys.executable, "-m", "pip", "--python", python, "install", "--no-index", "-q", wheel,
         cwd=tmp_path)  # fmt: skip
     where = run(python, "-c", "import app, robot.model as m; print(app.__file__); "
                 "print(m.BUNDLED_PATH)", cwd=tmp_path).split()  # fmt: skip
-    site = env_dir / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}"
     for found in where:
         assert Path(found).is_relative_to(site / "site-packages"), where
     assert Path(where[1]).is_file()
