@@ -27,7 +27,7 @@ Commands raise `SessionError` (a ValueError) with a message meant for the user, 
 change during a trial, or its subclass `InvalidInput` for an argument out of range (a handle
 beyond reach); `controller.ParameterError` for bad parameters.
 
-Threads: the loop thread steps the session once per period (`tick`, the `Periodic` protocol of
+Threads: the loop thread steps the session once per period (`tick`, the `Periodic` interface of
 app.live.scheduler). Every command takes the session's lock for microseconds; the loop thread
 takes it for one control step at a time, so a command lands between two steps. The loop never
 waits on a browser or on the disk: views read `snapshot()`, and a running trial's rows go in

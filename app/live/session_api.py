@@ -1,7 +1,7 @@
 """The session API: what the servers (REST, the feedback socket, the viewer, the participants'
 protocol) use of the live sessions, wherever their loop runs: in this process (`Session`,
 `SessionManager`) or in a loop process (`RemoteSession`, `RemoteManager`,
-app.live.transport.proxies). Defined once here: the two protocols, the errors their commands
+app.live.transport.proxies). Defined once here: the two interfaces, the errors their commands
 raise and the handle's reach; the methods are documented on Session and SessionManager, and
 tests/test_architecture.py checks that both sides implement every one."""
 
