@@ -23,6 +23,9 @@ from app.live.view.viewer import Viewer
 from app.tools.harness import free_port
 from robot.look import look
 
+GUI_WAIT = PAGE_TIMEOUT_MS / 1000
+"""Liveness bound (s) of what a tab's click, drag or close sets off: the GUI's own bound."""
+
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 SCREENSHOT = "/tmp/pbsc_viewer.png"
@@ -69,7 +72,7 @@ def contexts(viewer: Viewer) -> Iterator[list]:
     yield opened
     for context in opened:
         context.close()  # a no-op for a context the test closed
-    wait_until(lambda: not viewer.sessions(), 10.0, "the tabs' sessions to be freed")
+    wait_until(lambda: not viewer.sessions(), GUI_WAIT, "the tabs' sessions to be freed")
 
 
 def _open_tab(contexts: list, browser, viewer: Viewer):
@@ -87,7 +90,7 @@ def _open_tab(contexts: list, browser, viewer: Viewer):
 
 def _close_tab(viewer: Viewer, context, session) -> None:
     context.close()
-    wait_until(lambda: session not in viewer.manager.list(), 5.0, "the session to be freed")
+    wait_until(lambda: session not in viewer.manager.list(), GUI_WAIT, "the session to be freed")
 
 
 def _project(camera, point: np.ndarray) -> np.ndarray:
@@ -137,7 +140,7 @@ def test_mouse_drag_of_the_handle_moves_the_ee(contexts, browser, viewer: Viewer
     page.get_by_role("button", name="Top-down").click()
     client = viewer.server.get_clients()[client_id]
     wait_until(
-        lambda: abs(client.camera.fov - np.radians(25.0)) < 1e-3, 10.0, "the top-down camera"
+        lambda: abs(client.camera.fov - np.radians(25.0)) < 1e-3, GUI_WAIT, "the top-down camera"
     )
     time.sleep(2.0)  # the camera report settles after the browser has moved it
     x0 = np.array(state(session.id)["x"])
@@ -146,7 +149,7 @@ def test_mouse_drag_of_the_handle_moves_the_ee(contexts, browser, viewer: Viewer
     page.mouse.move(*grab)
     page.mouse.down()
     page.mouse.move(*target, steps=6)
-    wait_until(lambda: state(session.id)["handle_active"], 10.0, "the handle to be grabbed")
+    wait_until(lambda: state(session.id)["handle_active"], GUI_WAIT, "the handle to be grabbed")
     time.sleep(2.0)
     held = state(session.id)
     page.mouse.up()
@@ -154,7 +157,7 @@ def test_mouse_drag_of_the_handle_moves_the_ee(contexts, browser, viewer: Viewer
     assert pull[0] > 0.02 and abs(pull[2]) < 1e-6, f"handle moved by {pull} from the EE"
     moved = np.array(held["x"]) - x0
     assert moved @ pull / np.linalg.norm(pull) > 0.01, f"EE moved by {moved}, pulled by {pull}"
-    wait_until(lambda: not state(session.id)["handle_active"], 5.0, "the handle to be released")
+    wait_until(lambda: not state(session.id)["handle_active"], GUI_WAIT, "the handle released")
     _close_tab(viewer, context, session)
 
 
@@ -165,7 +168,7 @@ def test_mode_switch_in_the_gui_changes_the_sessions_mode(
     assert state(session.id)["mode"] == "shared"
     page.get_by_label("Mode", exact=True).click()
     page.get_by_role("option", name="impedance").click()
-    wait_until(lambda: state(session.id)["mode"] == "impedance", 10.0, "the mode to change")
+    wait_until(lambda: state(session.id)["mode"] == "impedance", GUI_WAIT, "the mode to change")
     _close_tab(viewer, context, session)
 
 

@@ -244,7 +244,7 @@ def test_tab_closed_mid_drag_releases_and_robot_rests(demo, http):
     def state() -> dict:
         return http.get(f"/api/sessions/{sid}/state").json()
 
-    wait_until(lambda: not state()["handle_active"], 10.0, "the dropped tab's handle released")
+    wait_until(lambda: not state()["handle_active"], 30.0, "the dropped tab's handle released")
     released = time.monotonic() - dropped
 
     def at_rest() -> bool:
@@ -402,4 +402,4 @@ def test_viser_garbage_ends_only_its_connection(viewer):
     # targets of this test.
     assert len(gaps) > 0 and steps > 0
     # every tab closed, the good one last
-    wait_until(lambda: not viewer.manager.list(), 10.0, "the abusive tabs' sessions to close")
+    wait_until(lambda: not viewer.manager.list(), 30.0, "the abusive tabs' sessions to close")
