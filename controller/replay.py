@@ -129,11 +129,7 @@ def run(args: argparse.Namespace) -> int:
             values.setdefault("dt", float(np.median(np.diff(trace[:, 0]))))
         try:
             params = LawParams.from_dict(values)
-            path = (
-                path_from_dict(spec)
-                if spec is not None
-                else study_circle(trace[0, 1:4])
-            )
+            path = path_from_dict(spec) if spec is not None else study_circle(trace[0, 1:4])
         except ParameterError as error:
             raise ReplayError(f"{args.params or args.input}: {error}") from None
         rows = replay(trace, args.mode, params, path)

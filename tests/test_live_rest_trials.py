@@ -40,9 +40,10 @@ def _recorded_trial(http: httpx.Client) -> int:
 
 
 def test_downloads_at_once_while_a_session_records_are_whole_and_identical(tmp_path):
-    with running_demo(tmp_path / "data") as demo, httpx.Client(
-        base_url=demo.base, timeout=120
-    ) as http:
+    with (
+        running_demo(tmp_path / "data") as demo,
+        httpx.Client(base_url=demo.base, timeout=120) as http,
+    ):
         trial_id = _recorded_trial(http)
         poll_json(
             http, f"/api/trials/{trial_id}", lambda t: t["status"] != "running",

@@ -68,6 +68,8 @@ FLUSH_STEPS = 100
 """Rows handed to the recorder at a time (0.1 s at 1 kHz)."""
 PUBLISH_PERIOD = 0.015
 """Wall time (s) between two snapshots."""
+
+
 class Session:
     """One robot, its law, its trial, stepped at 1 kHz by a `LoopScheduler`: the commands
     (any thread) and the trial's state machine (idle, running, then completed or stopped)."""

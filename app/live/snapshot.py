@@ -2,7 +2,8 @@
 
 The REST state (`SessionState` in app.live.rest.sessions) and the feedback WebSocket's `state`
 message (`WS_KEYS` in app.live.rest.feedback) are derived from this dataclass: its field names, its
-JSON types (`JsonAs` on the numpy fields) and its field docstrings (`field_docs`). """
+JSON types (`JsonAs` on the numpy fields) and its field docstrings (`field_docs`).
+"""
 
 from __future__ import annotations
 

@@ -109,5 +109,3 @@ async def undecodable(request: Request, error: Exception) -> Response:
 
 def _location(location: tuple[Any, ...]) -> str:
     return ".".join(str(part) for part in location)
-
-

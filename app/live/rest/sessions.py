@@ -46,8 +46,6 @@ SESSION_PROBLEMS = {
 }
 
 
-
-
 def _problems(*codes: int) -> dict[int | str, dict[str, Any]]:
     return problems(SESSION_PROBLEMS, *codes)
 
@@ -162,6 +160,7 @@ def _summary(session: SessionHandle) -> SessionSummary:
 
 
 # Dependencies -------------------------------------------------------------------------------
+
 
 def _manager(request: Request) -> Sessions:
     manager: Sessions = request.app.state.manager
@@ -297,5 +296,3 @@ def reset(session: SessionFor) -> dict[str, Any]:
 )  # fmt: skip
 def delete_session(session: SessionFor) -> None:
     session.close()
-
-

@@ -86,5 +86,3 @@ def samples_parquet(trial_id: TrialId, found: TrialFor, recorder: RecorderOf) ->
         media_type="application/vnd.apache.parquet",
         headers={"Content-Disposition": f'attachment; filename="trial-{trial_id}.parquet"'},
     )
-
-
