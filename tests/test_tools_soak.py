@@ -93,7 +93,9 @@ def test_lateness_statistics_are_ordered_and_restart_on_reset(tmp_path):
         session.reset()
         time.sleep(0.1)
         after = session.snapshot()
-        assert after.overruns <= snap.overruns and after.late_peak_ms == 0.0
+        # Counted again from the reset: the peak from zero, and the overruns only among the
+        # steps since (how many there are depends on the machine's load, not on the reset).
+        assert after.late_peak_ms == 0.0 and after.overruns <= after.steps - snap.steps
         assert after.steps > snap.steps and after.wall_time > snap.wall_time
     finally:
         manager.close_all()

@@ -114,6 +114,8 @@ class _Tab:
         self._dragging = False
         self._pending: dict[str, tuple[float | bool, float]] = {}
         self._frame = 0
+        self._shown: tuple[str, bool] | None = None
+        """The (mode, autopilot) the GUI shows from the snapshots (`_update_gui`)."""
         self._draw = threading.Lock()
         """Held while a frame is drawn; `gone` is set under it, so no frame follows it."""
         self.gone = False
@@ -140,12 +142,15 @@ class _Tab:
     def _notify(self, title: str, message: str) -> None:
         self.client.add_notification(title, message, color="red", auto_close_seconds=6.0)
 
-    def _command(self, title: str, action: Callable[[], object]) -> None:
-        """Run a session command for the GUI; a refusal is shown, never raised."""
+    def _command(self, title: str, action: Callable[[], object]) -> bool:
+        """Run a session command for the GUI; a refusal is shown, never raised. Whether it
+        was carried out."""
         try:
             action()
         except ValueError as e:
             self._notify(title, str(e))
+            return False
+        return True
 
     # GUI --------------------------------------------------------------------------------
 
@@ -208,15 +213,21 @@ class _Tab:
             self.params = {row["name"]: self._param_input(gui, row) for row in LawParams.table()}
             gui.add_markdown(_range_table())
 
+        # A refused choice is put back to the session's; a carried-out one is shown from then
+        # on by the snapshots (`_update_gui`).
         @self.mode.on_update
         def _(event: viser.GuiEvent) -> None:
-            if event.client is not None:
-                self._command("Mode", lambda: session.set_mode(self.mode.value))
+            if event.client is not None and not self._command(
+                "Mode", lambda: session.set_mode(self.mode.value)
+            ):
+                _set_value(self.mode, session.mode)
 
         @self.autopilot.on_update
         def _(event: viser.GuiEvent) -> None:
-            if event.client is not None:
-                self._command("Autopilot", lambda: session.set_autopilot(self.autopilot.value))
+            if event.client is not None and not self._command(
+                "Autopilot", lambda: session.set_autopilot(self.autopilot.value)
+            ):
+                _set_value(self.autopilot, session.snapshot().autopilot)
 
         @self.recover.on_click
         def _(_: viser.GuiEvent) -> None:
@@ -335,8 +346,13 @@ class _Tab:
             self.param_error.content = ""
 
     def _update_gui(self, snap: Snapshot) -> None:
-        _set_value(self.mode, snap.mode)
-        _set_value(self.autopilot, snap.autopilot)
+        # The mode and the autopilot are shown when the session's change, not at every frame:
+        # a frame written between a choice in the browser and its callback would turn the
+        # choice back before the callback reads it (a mode switch lost under load).
+        if (snap.mode, snap.autopilot) != self._shown:
+            self._shown = (snap.mode, snap.autopilot)
+            _set_value(self.mode, snap.mode)
+            _set_value(self.autopilot, snap.autopilot)
         with self._lock:
             pending = set(self._pending)
         if not self.param_error.content:
