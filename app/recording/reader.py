@@ -144,6 +144,12 @@ class Reader:
             (last,) = self._db.execute(LAST_SAMPLE, (trial_id,)).fetchone()
         return _csv_blocks(self.db_path, trial_id, block, -1 if last is None else last)
 
+    def sample_block(self, trial_id: int, after: int, last: int, block: int) -> list[tuple]:
+        """At most `block` of a trial's samples with after < k <= last, in k order, each as
+        (k, *SAMPLE_COLUMNS)."""
+        with self._errors():
+            return self._db.execute(SELECT_SAMPLE_BLOCK, (trial_id, after, last, block)).fetchall()
+
     def participants(self) -> list[ParticipantRow]:
         """Every participant, in id order (none in a database without the study's tables)."""
         with self._errors():
@@ -200,8 +206,8 @@ def _csv_blocks(db_path: str | FilePath, trial_id: int, block: int, last: int) -
     yield ",".join(SAMPLE_COLUMNS) + "\n"
     k = -1
     while k < last:
-        with Reader(db_path) as reader, reader._errors():
-            rows = reader._db.execute(SELECT_SAMPLE_BLOCK, (trial_id, k, last, block)).fetchall()
+        with Reader(db_path) as reader:
+            rows = reader.sample_block(trial_id, k, last, block)
         if not rows:
             return
         k = rows[-1][0]

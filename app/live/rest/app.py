@@ -34,7 +34,6 @@ from app.live.protocol.registry import Study
 from app.live.rest import feedback, participants, sessions, trials
 from app.live.rest.guard import TokenGuard
 from app.live.rest.problems import invalid, problems, refusal, undecodable
-from app.live.rest.sessions import SESSION_PROBLEMS
 from app.live.session_api import Sessions
 from app.recording.recorder import RecordedTrials
 
@@ -73,7 +72,7 @@ def create_app(
         description="Performance-based shared control on a simulated FR3: live sessions, "
         "their trials and the study's feedback display.",
         version=__version__,
-        responses=problems(SESSION_PROBLEMS, 401) if token is not None else None,
+        responses=problems(401) if token is not None else None,
     )
     app.state.manager = manager
     app.state.recorder = recorder

@@ -60,7 +60,7 @@ Pid = Annotated[int, Path(ge=1, le=2**63 - 1, description="participant id")]
 
 
 def _problems(*codes: int) -> dict[int | str, dict[str, Any]]:
-    return problems(PARTICIPANT_PROBLEMS, *codes)
+    return problems(*codes, descriptions=PARTICIPANT_PROBLEMS)
 
 
 class NewParticipant(Body):

@@ -52,7 +52,19 @@ class Problem(BaseModel):
     )
 
 
-def problems(descriptions: Mapping[int, str], *codes: int) -> dict[int | str, dict[str, Any]]:
+PROBLEMS = {
+    401: "the access token is missing or wrong",
+    404: "no such session or trial",
+    409: "refused in the session's current state (a trial is running, or none is)",
+    422: "invalid input (a wrong type, a non-finite number, a value out of range, bad JSON)",
+    503: "the server is full, or the database cannot be read",
+}
+"""What each refusal status means on the sessions' and the trials' routes."""
+
+
+def problems(
+    *codes: int, descriptions: Mapping[int, str] = PROBLEMS
+) -> dict[int | str, dict[str, Any]]:
     """OpenAPI `responses` for these refusal status codes, each with its description."""
     return {code: {"model": Problem, "description": descriptions[code]} for code in codes}
 

@@ -37,17 +37,6 @@ SESSION_REFUSALS: dict[type[Exception], int] = {
     ServerFull: 503,
 }
 """Status code of each of the sessions' errors (the most specific class of an error decides)."""
-SESSION_PROBLEMS = {
-    401: "the access token is missing or wrong",
-    404: "no such session or trial",
-    409: "refused in the session's current state (a trial is running, or none is)",
-    422: "invalid input (a wrong type, a non-finite number, a value out of range, bad JSON)",
-    503: "the server is full, or the database cannot be read",
-}
-
-
-def _problems(*codes: int) -> dict[int | str, dict[str, Any]]:
-    return problems(SESSION_PROBLEMS, *codes)
 
 
 class CreateSession(Body):
@@ -194,7 +183,7 @@ def list_sessions(manager: Manager) -> list[SessionSummary]:
 
 @router.post(
     "/sessions", status_code=201, summary="create a headless session",
-    response_model=SessionState, responses=_problems(422, 503),
+    response_model=SessionState, responses=problems(422, 503),
     dependencies=[refusals_name("params")],
 )  # fmt: skip
 def create_session(manager: Manager, body: CreateSession | None = None) -> dict[str, Any]:
@@ -208,7 +197,7 @@ def create_session(manager: Manager, body: CreateSession | None = None) -> dict[
 
 @router.get(
     "/sessions/{session_id}/state", summary="latest state of a session",
-    response_model=SessionState, responses=_problems(404, 422),
+    response_model=SessionState, responses=problems(404, 422),
 )  # fmt: skip
 def get_state(
     session: SessionFor,
@@ -227,7 +216,7 @@ def _command(
         f"/sessions/{{session_id}}/{action}",
         summary=summary,
         response_model=SessionState,
-        responses=_problems(404, 409, 422) if conflicts else _problems(404, 422),
+        responses=problems(404, 409, 422) if conflicts else problems(404, 422),
         dependencies=[refusals_name(refuses)] if refuses else None,
     )
 
@@ -292,7 +281,7 @@ def reset(session: SessionFor) -> dict[str, Any]:
 
 @router.delete(
     "/sessions/{session_id}", status_code=204, summary="end a session",
-    responses=_problems(404, 422),
+    responses=problems(404, 422),
 )  # fmt: skip
 def delete_session(session: SessionFor) -> None:
     session.close()

@@ -11,16 +11,11 @@ from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import Response, StreamingResponse
 
 from app.live.rest.problems import TrialId, problems
-from app.live.rest.sessions import SESSION_PROBLEMS
 from app.recording.export import parquet_bytes, samples_table
 from app.recording.recorder import RecordedTrials, RecordingUnavailable
 
 TRIAL_REFUSALS: dict[type[Exception], int] = {RecordingUnavailable: 503}
 """Status code of each of the trials' errors."""
-
-
-def _problems(*codes: int) -> dict[int | str, dict[str, Any]]:
-    return problems(SESSION_PROBLEMS, *codes)
 
 
 def _recorder(request: Request) -> RecordedTrials:
@@ -45,7 +40,7 @@ router = APIRouter(prefix="/api/trials")
 
 
 @router.get(
-    "", summary="recorded trials, newest first (metadata and metrics)", responses=_problems(503)
+    "", summary="recorded trials, newest first (metadata and metrics)", responses=problems(503)
 )
 def list_trials(recorder: RecorderOf) -> list[dict[str, Any]]:
     return recorder.trials()
@@ -53,7 +48,7 @@ def list_trials(recorder: RecorderOf) -> list[dict[str, Any]]:
 
 @router.get(
     "/{trial_id}", summary="a trial's metadata, metrics and sample count",
-    responses=_problems(404, 422, 503),
+    responses=problems(404, 422, 503),
 )  # fmt: skip
 def get_trial(found: TrialFor) -> dict[str, Any]:
     return found
@@ -63,7 +58,7 @@ def get_trial(found: TrialFor) -> dict[str, Any]:
     "/{trial_id}/samples.csv",
     summary="a trial's samples as CSV (columns app.loop.station.SAMPLE_COLUMNS)",
     response_class=StreamingResponse,
-    responses=_problems(404, 422, 503),
+    responses=problems(404, 422, 503),
 )
 def samples_csv(trial_id: TrialId, found: TrialFor, recorder: RecorderOf) -> StreamingResponse:
     return StreamingResponse(
@@ -78,7 +73,7 @@ def samples_csv(trial_id: TrialId, found: TrialFor, recorder: RecorderOf) -> Str
     summary="a trial's samples as Parquet (zstd; the CSV's columns, float64)",
     response_class=Response,
     responses={200: {"content": {"application/vnd.apache.parquet": {}}},
-               **_problems(404, 422, 503)},
+               **problems(404, 422, 503)},
 )  # fmt: skip
 def samples_parquet(trial_id: TrialId, found: TrialFor, recorder: RecorderOf) -> Response:
     return Response(
