@@ -59,18 +59,20 @@ def traced_rows(loops: float, wobble: float, seed: int) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory) -> Path:
-    """The folder `pbsc export` wrote from a database of 13 recorded trials."""
+    """The folder `pbsc export` wrote from a database of 19 recorded trials: two volunteers'
+    of 4 loops, a third's of 2 loops (a participant given 2 loops per trial), one stopped."""
     folder = tmp_path_factory.mktemp("study")
     recorder = Recorder(folder / "pbsc.sqlite3")
-    trials = [(v, h, m, 4.2) for v in (1, 2) for h in HANDS for m in MODES]
-    trials.append((1, "dominant", "shared", 1.5))  # stopped, left out
-    for seed, (volunteer, hand, mode, loops) in enumerate(trials):
+    trials = [(v, h, m, 4, 4.2) for v in (1, 2) for h in HANDS for m in MODES]
+    trials += [(3, h, m, 2, 2.2) for h in HANDS for m in MODES]
+    trials.append((1, "dominant", "shared", 4, 1.5))  # stopped, left out
+    for seed, (volunteer, hand, mode, loops, traced) in enumerate(trials):
         trial_id = recorder.begin_trial(
-            f"s{seed}", f"V0{volunteer}", hand, mode, {"v_max": 0.2}, CIRCLE.as_dict()
+            f"s{seed}", f"V0{volunteer}", hand, mode, {"v_max": 0.2}, CIRCLE.as_dict(), loops
         )
         wobble = 0.001 * volunteer * (1 + MODES.index(mode)) * (1 + HANDS.index(hand))
-        recorder.append(trial_id, traced_rows(loops, wobble, seed))
-        recorder.end_trial(trial_id, "completed" if loops > 4 else "stopped", CIRCLE)
+        recorder.append(trial_id, traced_rows(traced, wobble, seed))
+        recorder.end_trial(trial_id, "completed" if traced > loops else "stopped", CIRCLE)
     assert recorder.flush()
     recorder.close()
     out = folder / "export"
@@ -92,4 +94,4 @@ def test_the_notebook_redraws_fig8_from_an_export(exported, monkeypatch) -> None
     assert figure.stat().st_size > 10_000
     text = "".join(out.get("text", "") for cell in notebook.cells if cell.cell_type == "code"
                    for out in cell.outputs)  # fmt: skip
-    assert "12 completed trials of 13" in text
+    assert "18 completed trials of 19, 3 volunteer(s)" in text

@@ -20,16 +20,19 @@ from conftest import wait_until
 
 from app.live.manager import SessionManager
 from app.loop.samples import SAMPLE_COLUMNS
+from app.recording.protocol_schema import STUDY_SCHEMA
 from app.recording.recorder import Recorder, RecordingUnavailable, metrics_of
 from app.study.database import load_db
 from app.tools.harness import DemoOptions, start_demo
 from controller import Circle, LawParams
+from controller.metrics import MetricParams
 
 CIRCLE = Circle((0.5, 0.0, 0.5), 0.05)
 TRIALS_SCHEMA = [
     ("id", "INTEGER"), ("session_id", "TEXT"), ("volunteer_id", "TEXT"), ("hand", "TEXT"),
     ("mode", "TEXT"), ("started_at", "REAL"), ("ended_at", "REAL"), ("status", "TEXT"),
     ("params_json", "TEXT"), ("path_json", "TEXT"), ("metrics_json", "TEXT"),
+    ("loops", "INTEGER"), ("samples_taken", "INTEGER"),
 ]  # fmt: skip
 
 
@@ -50,8 +53,8 @@ OLD_SCHEMA = (
     '"q2" REAL, "q3" REAL, "q4" REAL, "q5" REAL, "q6" REAL, "q7" REAL, "safety_ok" REAL);'
     "\nCREATE INDEX IF NOT EXISTS samples_by_trial ON samples(trial_id, k);\n"
 )
-"""The layout as pbsc wrote it before app/recording was split (copied, not imported): databases
-recorded then must open and read unchanged."""
+"""The layout as pbsc wrote it before the trials stored their loops and samples (copied, not
+imported): databases recorded then must open, gain those two columns, and read back."""
 
 
 def circle_rows(n: int, loops: float = 4.5) -> list[list[float]]:
@@ -96,7 +99,7 @@ def _layout(db_path) -> list[tuple]:
         ).fetchall()
 
 
-def test_a_database_of_the_old_layout_opens_unchanged_and_reads_back(tmp_path):
+def test_a_database_of_the_old_layout_gains_loops_and_samples_and_reads_back(tmp_path):
     old = tmp_path / "old.sqlite3"
     rows = circle_rows(6000)
     with closing(sqlite3.connect(old)) as db:
@@ -106,14 +109,26 @@ def test_a_database_of_the_old_layout_opens_unchanged_and_reads_back(tmp_path):
         db.execute(
             "INSERT INTO trials VALUES (?,?,?,?,?,?,?,?,?,?,?)",
             (1, "s1", "V01", "dominant", "shared", 1000.0, 1006.0, "completed", params, path,
-             json.dumps(metrics_of(np.array(rows), CIRCLE))),
+             json.dumps(metrics_of(np.array(rows), CIRCLE, MetricParams()))),
         )  # fmt: skip
         db.execute(
             "INSERT INTO trials VALUES (?,?,?,?,?,?,?,?,?,?,?)",
             (2, "s1", "V01", "dominant", "standalone", 2000.0, None, "running", params, path,
              None),
         )  # fmt: skip
-        for trial_id, trial_rows in ((1, rows), (2, rows[:1500])):
+        # A protocol trial of a participant run with 2 loops per trial, its metrics stored as
+        # the writer of then did: against 4 loops.
+        db.executescript(STUDY_SCHEMA)
+        db.execute("INSERT INTO participants VALUES (1, 0.0, 0, 2, 0.0, '{}', 'done')")
+        db.execute("INSERT INTO protocol_trials VALUES (3, 1, 1, 'dominant', 'shared', 'A',"
+                   " 'complete', 0)")  # fmt: skip
+        two = circle_rows(3000, loops=2.5)
+        db.execute(
+            "INSERT INTO trials VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+            (3, "s1", "P1", "dominant", "shared", 3000.0, 3003.0, "completed", params, path,
+             json.dumps(metrics_of(np.array(two), CIRCLE, MetricParams()))),
+        )  # fmt: skip
+        for trial_id, trial_rows in ((1, rows), (2, rows[:1500]), (3, two)):
             db.executemany(
                 f"INSERT INTO samples VALUES ({', '.join('?' * (2 + len(SAMPLE_COLUMNS)))})",
                 [(trial_id, k, *row) for k, row in enumerate(trial_rows)],
@@ -123,8 +138,15 @@ def test_a_database_of_the_old_layout_opens_unchanged_and_reads_back(tmp_path):
 
     recorder = Recorder(old)
     assert recorder.ok, recorder.message
-    assert [t["id"] for t in recorder.trials()] == [2, 1]
+    assert [t["id"] for t in recorder.trials()] == [3, 2, 1]
     done, killed = recorder.trial(1), recorder.trial(2)
+    assert (done["loops"], done["samples_taken"], killed["loops"], killed["samples_taken"]) == (
+        4, 6000, 4, 1500
+    )  # fmt: skip
+    protocol = recorder.trial(3)
+    assert protocol["loops"] == 2 and protocol["samples_taken"] == protocol["samples"] == 3000
+    assert protocol["metrics"] == metrics_of(np.array(two), CIRCLE, MetricParams(loops=2))
+    assert protocol["metrics"]["complete"]
     assert done["status"] == "completed" and done["samples"] == 6000
     assert done["params"] == LawParams().as_dict() and done["path"] == CIRCLE.as_dict()
     assert done["metrics"]["complete"] and done["metrics"]["loops_completed"] == 4
@@ -133,16 +155,20 @@ def test_a_database_of_the_old_layout_opens_unchanged_and_reads_back(tmp_path):
     assert np.array_equal(recorder.samples(1), np.array(rows))
     csv = "".join(recorder.samples_csv(1)).splitlines()
     assert csv[0] == ",".join(SAMPLE_COLUMNS) and [float(v) for v in csv[-1].split(",")] == rows[-1]
-    assert recorder.begin_trial("s2", "V02", "dominant", "shared", {}, CIRCLE.as_dict()) == 3
+    assert recorder.begin_trial("s2", "V02", "dominant", "shared", {}, CIRCLE.as_dict()) == 4
     recorder.close()
 
     records, problems = load_db(old)
-    assert [(r.volunteer, r.hand, r.mode) for r in records] == [("V01", "dominant", "shared")]
-    assert records[0].metrics.loops_completed == 4
+    assert [(r.volunteer, r.hand, r.mode) for r in records] == [
+        ("V01", "dominant", "shared"), ("P1", "dominant", "shared")
+    ]  # fmt: skip
+    assert records[0].metrics.loops_completed == 4 and records[1].metrics.loops_completed == 2
     assert "V01 dominant standalone: no completed trial (#2 interrupted, 1 of 4 loops)" in problems
-    assert _layout(old) == before
+    after = _layout(old)
+    assert after != before and len(after) == len(before)
     Recorder(tmp_path / "new.sqlite3").close()
-    assert _layout(tmp_path / "new.sqlite3") == before  # a new database is laid out the same
+    new = _layout(tmp_path / "new.sqlite3")
+    assert [row for row in after if row[1] in ("samples", "samples_by_trial", "trials")] == new
 
 
 def test_a_database_of_another_sample_layout_is_refused_and_left_untouched(tmp_path):
@@ -165,7 +191,7 @@ def test_trial_rows_metrics_and_csv(tmp_path):
     for i in range(0, len(rows), 100):
         recorder.append(trial_id, rows[i : i + 100])
     received = []
-    recorder.end_trial(trial_id, "completed", CIRCLE, received.append)
+    recorder.end_trial(trial_id, "completed", CIRCLE, lambda *end: received.append(end))
     assert recorder.flush()
     trial = recorder.trial(trial_id)
     assert trial["status"] == "completed" and trial["samples"] == 6000
@@ -178,7 +204,8 @@ def test_trial_rows_metrics_and_csv(tmp_path):
             "FROM samples GROUP BY typeof(trial_id), typeof(k)"
         ).fetchall()
     assert keys == [("integer", "integer", trial_id, 0, 5999, 6000)]
-    assert trial["metrics"] == received[0] == metrics_of(stored, CIRCLE)
+    assert received[0] == ("completed", trial["metrics"])
+    assert trial["metrics"] == metrics_of(stored, CIRCLE, MetricParams())
     assert trial["metrics"]["complete"] and trial["metrics"]["loops_completed"] == 4
     csv = "".join(recorder.samples_csv(trial_id)).splitlines()
     assert csv[0] == ",".join(SAMPLE_COLUMNS) and len(csv) == 6001
@@ -234,23 +261,23 @@ def test_without_a_writable_folder_the_session_runs_and_says_so(tmp_path):
     recorder.close()
 
 
-def test_a_full_disk_stops_recording_and_nothing_else(tmp_path):
-    recorder = Recorder(tmp_path / "db.sqlite3", max_bytes=64 * 1024)  # a small disk
+def test_past_max_bytes_rows_are_lost_and_the_trial_ends_incomplete(tmp_path):
+    recorder = Recorder(tmp_path / "db.sqlite3", max_bytes=64 * 1024)  # a quota
     trial_id = begin(recorder)
     rows = circle_rows(2100)
     recorder.append(trial_id, rows[:100])
     assert recorder.flush() and recorder.ok
     recorder.append(trial_id, rows[100:])  # does not fit
     received = []
-    recorder.end_trial(trial_id, "completed", CIRCLE, received.append)
+    recorder.end_trial(trial_id, "completed", CIRCLE, lambda *end: received.append(end))
     assert recorder.flush()
     assert not recorder.ok and "full" in recorder.message
-    assert received[0]["loops_completed"] == 4
-    recorder.append(trial_id, circle_rows(10))  # later rows are dropped quietly
-    assert recorder.flush()
-    recorder.close()
+    status, metrics = received[0]
+    assert status == "incomplete" and metrics["loops_completed"] == 4  # of all it had
+    recorder.close()  # the trial's end still fits in the file's pages
     again = Recorder(tmp_path / "db.sqlite3")  # what was written before is all there
-    assert again.trial(trial_id)["samples"] == 100
+    trial = again.trial(trial_id)
+    assert (trial["status"], trial["samples_taken"], trial["samples"]) == ("incomplete", 2100, 100)
     again.close()
 
 

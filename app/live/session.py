@@ -214,7 +214,7 @@ class Session:
             self._refuse_during_trial("start another trial")
             trial_id = self.recorder.begin_trial(
                 self.id, volunteer_id, hand, self.mode, self.params.as_dict(),
-                self.path.as_dict(),
+                self.path.as_dict(), loops,
             )  # fmt: skip
             self._trial_id = trial_id
             self._trial_status = "running"
@@ -335,17 +335,22 @@ class Session:
         trial_id = self._running_trial_id()
         self._flush_rows()
         self._trial_status = status
-        self.recorder.end_trial(trial_id, status, self.path, self._receive_metrics(trial_id))
+        self.recorder.end_trial(trial_id, status, self.path, self._receive_end(trial_id))
 
     def _running_trial_id(self) -> int:
         """The running trial's id (called only while a trial runs, when it is set)."""
         assert self._trial_id is not None
         return self._trial_id
 
-    def _receive_metrics(self, trial_id: int) -> Callable[[dict[str, Any] | None], None]:
-        def receive(metrics: dict[str, Any] | None) -> None:
-            if self._trial_id == trial_id:
-                self._metrics = metrics
+    def _receive_end(self, trial_id: int) -> Callable[[str, dict[str, Any] | None], None]:
+        """The recorder's answer to the end of trial `trial_id`: its metrics, and its status as
+        stored ('incomplete' if rows of it could not be written)."""
+
+        def receive(status: str, metrics: dict[str, Any] | None) -> None:
+            with self._lock:
+                if self._trial_id == trial_id:
+                    self._metrics = metrics
+                    self._trial_status = status
 
         return receive
 
@@ -410,6 +415,7 @@ class Session:
             handle = x if self._handle is None else self._handle
         trial = self._trial
         loops = trial.progress if trial is not None else 0.0
+        trial_loops = trial.loops if trial is not None else TRIAL_LOOPS
         if trial is None:
             trial_time = 0.0
         elif self._trial_status == "running":
@@ -431,7 +437,8 @@ class Session:
             volunteer_id=volunteer_id,
             hand=hand,
             loops=loops,
-            loop_count=max(0, min(trial.loops if trial else TRIAL_LOOPS, math.floor(loops))),
+            loop_count=max(0, min(trial_loops, math.floor(loops))),
+            trial_loops=trial_loops,
             trial_time=trial_time,
             metrics=self._metrics,
             t=station.t,

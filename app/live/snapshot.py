@@ -62,6 +62,8 @@ class Snapshot:
     """Progress along the path since the trial's start (loops)."""
     loop_count: int
     """Loops completed in the trial."""
+    trial_loops: int
+    """The loops the trial is run with (its end, and the metrics' completeness)."""
     trial_time: float
     """Time since the trial's start (s); its duration once ended."""
     metrics: dict[str, Any] | None

@@ -47,7 +47,10 @@ def samples_table(samples: np.ndarray) -> Any:
 def trials_table(rows: Sequence[TrialRow]) -> Any:
     """The trials' rows as a pyarrow Table with the trials table's columns and SQLite's types
     (INTEGER as int64, REAL as float64, TEXT as string; NULL as null)."""
-    types = {"id": pa.int64(), "started_at": pa.float64(), "ended_at": pa.float64()}
+    types = {
+        "id": pa.int64(), "started_at": pa.float64(), "ended_at": pa.float64(),
+        "loops": pa.int64(), "samples_taken": pa.int64(),
+    }  # fmt: skip
     schema = pa.schema([(name, types.get(name, pa.string())) for name in TRIAL_FIELDS])
     return pa.Table.from_pylist([row._asdict() for row in rows], schema=schema)
 

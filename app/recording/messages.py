@@ -81,7 +81,7 @@ class Status:
 
     @classmethod
     def failure(cls, what: str, error: Exception) -> Status:
-        """Recording has stopped: `what` failed ("cannot open <file>") with `error`."""
+        """Recording has stopped: `what` failed ("cannot write <file>") with `error`."""
         return cls(False, f"not recording: {what}: {error}")
 
 
@@ -92,6 +92,9 @@ class Answer:
     token: int
     payload: dict[str, Any] | None
     """The metrics (JSON-ready, non-finite as None), or None (a flush, or no metrics)."""
+    status: str | None = None
+    """An ended trial's status as stored: its `End`'s, or 'incomplete' if rows of it could not
+    be written (app.recording.writer); None for a flush."""
 
 
 Reply = Ready | Status | Answer

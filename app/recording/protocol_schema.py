@@ -132,6 +132,11 @@ INSERT_PROTOCOL_TRIAL = "INSERT INTO protocol_trials VALUES (?, ?, ?, ?, ?, ?, ?
 SET_OUTCOME = "UPDATE protocol_trials SET outcome = ? WHERE trial_id = ?"
 MARK_REPEATED = "UPDATE protocol_trials SET repeated = 1 WHERE trial_id = ?"
 SELECT_PROTOCOL_TRIALS = "SELECT * FROM protocol_trials ORDER BY trial_id"
+SELECT_PROTOCOL_LOOPS = (
+    "SELECT t.trial_id, p.loops FROM protocol_trials t JOIN participants p"
+    " ON p.id = t.participant_id"
+)
+"""(trial id, the loops per trial of its participant) of every protocol trial."""
 SELECT_PROTOCOL_TRIALS_OF = (
     "SELECT * FROM protocol_trials WHERE participant_id = ? ORDER BY trial_id"
 )

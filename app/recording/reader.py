@@ -20,10 +20,12 @@ from typing import TypeVar
 import numpy as np
 
 from app.loop.samples import SAMPLE_COLUMNS
+from app.loop.trial import TRIAL_LOOPS
 from app.recording.protocol_schema import (
     HAS_TABLE,
     SELECT_ANSWERS,
     SELECT_PARTICIPANTS,
+    SELECT_PROTOCOL_LOOPS,
     SELECT_PROTOCOL_TRIALS,
     SELECT_WITHDRAWALS,
     AnswerRow,
@@ -36,11 +38,13 @@ from app.recording.schema import (
     LAST_SAMPLE,
     SELECT_SAMPLE_BLOCK,
     SELECT_SAMPLES,
-    SELECT_TRIAL,
-    SELECT_TRIALS,
+    TRIALS_TABLE_INFO,
     TrialRow,
+    select_trials,
 )
+from controller import LawParams
 from controller.errors import PbscError
+from controller.metrics import MetricParams
 
 _MAX_FLOAT = repr(sys.float_info.max)
 Row = TypeVar("Row")
@@ -83,6 +87,34 @@ def read_samples(db: sqlite3.Connection, trial_id: int) -> np.ndarray:
     return np.array(rows, dtype=float).reshape(-1, len(SAMPLE_COLUMNS))
 
 
+def read_trials(db: sqlite3.Connection, where: str = "", *params: object) -> list[TrialRow]:
+    """The trials' rows (those matching `where`, with `params`), in id order, on any connection.
+    A trial recorded before pbsc stored its loops gets its participant's loops per trial if it
+    was a protocol trial, else TRIAL_LOOPS, the only loops a trial could have outside the
+    protocol then."""
+    present = {row[1] for row in db.execute(TRIALS_TABLE_INFO)}
+    rows = [TrialRow(*row) for row in db.execute(select_trials(present, where), params)]
+    if all(row.loops is not None for row in rows):
+        return rows
+    protocol = dict(
+        db.execute(SELECT_PROTOCOL_LOOPS).fetchall()
+        if db.execute(HAS_TABLE, ("protocol_trials",)).fetchone()
+        else []
+    )
+    return [
+        row if row.loops is not None else row._replace(loops=protocol.get(row.id, TRIAL_LOOPS))
+        for row in rows
+    ]
+
+
+def metric_params(trial: TrialRow) -> MetricParams:
+    """The metrics' choices for `trial`: its loops (the first discarded) and its law's input
+    threshold (IL and Command Variation count |f| above it); every reader judges a trial with
+    these. Raises ValueError (ParameterError) if its params_json is not a law's."""
+    law = LawParams.from_dict(json.loads(trial.params_json or "{}"))
+    return MetricParams(loops=trial.loops or TRIAL_LOOPS, input_threshold=law.input_threshold)
+
+
 def read_rows(
     db: sqlite3.Connection, table: str, sql: str, row: Callable[..., Row], *params: object
 ) -> list[Row]:
@@ -113,13 +145,13 @@ class Reader:
     def trials(self) -> list[TrialRow]:
         """Every trial's row, in id order."""
         with self._errors():
-            return [TrialRow(*row) for row in self._db.execute(SELECT_TRIALS)]
+            return read_trials(self._db)
 
     def trial(self, trial_id: int) -> TrialRow | None:
         """One trial's row, or None if there is no such trial."""
         with self._errors():
-            row = self._db.execute(SELECT_TRIAL, (trial_id,)).fetchone()
-        return None if row is None else TrialRow(*row)
+            rows = read_trials(self._db, "id = ?", trial_id)
+        return rows[0] if rows else None
 
     def sample_count(self, trial_id: int) -> int:
         with self._errors():

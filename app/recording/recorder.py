@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from app.loop.samples import SAMPLE_COLUMNS, trace_from_samples
+from app.loop.trial import TRIAL_LOOPS
 from app.recording.messages import (
     Answer,
     Begin,
@@ -48,18 +49,22 @@ from app.recording.messages import (
     Rows,
     Status,
 )
-from app.recording.reader import Reader, ReadError, read_samples
+from app.recording.reader import Reader, ReadError, metric_params, read_samples, read_trials
 from app.recording.schema import (
+    ADDED_COLUMNS,
     END_TRIAL,
     LAST_TRIAL_ID,
     SAMPLES_TABLE_INFO,
     SCHEMA,
-    SELECT_RUNNING,
+    SET_LOOPS,
+    SET_METRICS,
+    SET_SAMPLES_TAKEN,
+    TRIALS_TABLE_INFO,
     TrialRow,
 )
 from controller import Path, path_from_dict
 from controller.errors import PbscError
-from controller.metrics import trial_metrics
+from controller.metrics import MetricParams, trial_metrics
 
 WRITER_NICE = 10
 """The writer process's nice increment: it yields the cores to the live loops."""
@@ -82,15 +87,25 @@ def finite_or_none(value: Any) -> Any:
     return value
 
 
-def metrics_of(rows: np.ndarray, path: Path) -> dict[str, Any] | None:
-    """trial_metrics of recorded rows on `path`, JSON-ready (non-finite as None); None for no
-    rows, or rows the metrics refuse (the writer process must not die of one trial)."""
+def metrics_of(rows: np.ndarray, path: Path, params: MetricParams) -> dict[str, Any] | None:
+    """trial_metrics of recorded rows on `path` with `params` (reader.metric_params of the
+    trial), JSON-ready (non-finite as None); None for no rows, or rows the metrics refuse (the
+    writer process must not die of one trial)."""
     if len(rows) == 0:
         return None
     try:
-        return finite_or_none(trial_metrics(trace_from_samples(rows), path).as_dict())
+        return finite_or_none(trial_metrics(trace_from_samples(rows), path, params).as_dict())
     except ValueError:
         return None
+
+
+def stored_metric_params(trial: TrialRow) -> MetricParams:
+    """reader.metric_params of `trial`, or only its loops where its params_json is not a law's
+    (a trial is recorded whatever its parameters say)."""
+    try:
+        return metric_params(trial)
+    except ValueError:
+        return MetricParams(loops=trial.loops or TRIAL_LOOPS)
 
 
 class RecordedTrials:
@@ -188,7 +203,7 @@ class Recorder(RecordedTrials):
             except (sqlite3.Error, OSError) as error:
                 self._apply(Status.failure(f"cannot open {self.db_path}", error))
         self._items: queue.Queue[Item] = queue.Queue()
-        self._answers: dict[int, Callable[[Any], None]] = {}
+        self._answers: dict[int, Callable[[Answer], None]] = {}
         self._tokens = itertools.count()
         items_r, items_w = os.pipe()
         replies_r, replies_w = os.pipe()
@@ -228,12 +243,14 @@ class Recorder(RecordedTrials):
         mode: str,
         params: dict[str, Any],
         path: dict[str, Any],
+        loops: int = TRIAL_LOOPS,
     ) -> int:
-        """Allocate a trial id and queue its 'running' row (no waiting on the disk)."""
+        """Allocate a trial id and queue its 'running' row (no waiting on the disk); `loops`:
+        the loops it is run with, which its metrics judge it complete against."""
         trial_id = self.trial_ids.take()
         row = TrialRow(
             trial_id, session_id, volunteer_id, hand, mode, time.time(), None, "running",
-            json.dumps(params), json.dumps(path), None,
+            json.dumps(params), json.dumps(path), None, loops, None,
         )  # fmt: skip
         self._put(Begin(row))
         return trial_id
@@ -247,11 +264,16 @@ class Recorder(RecordedTrials):
         trial_id: int,
         status: str,
         path: Path,
-        on_metrics: Callable[[dict[str, Any] | None], None] | None = None,
+        on_end: Callable[[str, dict[str, Any] | None], None] | None = None,
     ) -> None:
         """Queue the end of a trial: its metrics are computed from its rows (in the writer
-        process) and stored with `status`; `on_metrics` then receives them (recorder thread)."""
-        self._put(End(trial_id, status, time.time(), path, self._answer(on_metrics)))
+        process) and stored with `status` ('incomplete' instead of 'completed' if rows of it
+        could not be written); `on_end` then receives the stored status and the metrics
+        (recorder thread)."""
+        answer = (
+            None if on_end is None else self._token(lambda a: on_end(a.status or status, a.payload))
+        )
+        self._put(End(trial_id, status, time.time(), path, answer))
 
     def flush(self, timeout: float = 5.0) -> bool:
         """Wait until everything queued so far is written; False on timeout."""
@@ -274,11 +296,8 @@ class Recorder(RecordedTrials):
         self._items.put(item)
         return True
 
-    def _answer(self, callback: Callable[[Any], None] | None) -> int | None:
-        """A token the writer's `Answer` will carry, to call `callback` with its payload."""
-        return None if callback is None else self._token(callback)
-
-    def _token(self, callback: Callable[[Any], None]) -> int:
+    def _token(self, callback: Callable[[Answer], None]) -> int:
+        """A token the writer's `Answer` will carry, to call `callback` with it."""
         token = next(self._tokens)
         self._answers[token] = callback
         return token
@@ -287,8 +306,9 @@ class Recorder(RecordedTrials):
         self.ok, self.message = status.ok, status.message
 
     def _open(self, db_path: FilePath) -> None:
-        """Create or check the database, mark trials a killed server left 'running' as
-        'interrupted' and take the next trial id; the writer process then opens it again."""
+        """Create or check the database, bring an earlier layout up to date, mark trials a
+        killed server left 'running' as 'interrupted' and take the next trial id; the writer
+        process then opens it again."""
         db_path.parent.mkdir(parents=True, exist_ok=True)
         with closing(sqlite3.connect(db_path, isolation_level=None)) as db:
             db.execute("PRAGMA journal_mode=WAL")
@@ -300,7 +320,10 @@ class Recorder(RecordedTrials):
                     "its samples table has other columns than this pbsc records; "
                     "give another data folder"
                 )
+            db.execute("BEGIN IMMEDIATE")
+            _add_columns(db)
             _mark_interrupted(db)
+            db.execute("COMMIT")
             (last,) = db.execute(LAST_TRIAL_ID).fetchone()
         self.trial_ids.start_at_least(last + 1)
         self._apply(Status(True, f"recording to {db_path}"))
@@ -339,18 +362,46 @@ class Recorder(RecordedTrials):
                         self._ready.set()
                     case Status():
                         self._apply(reply)
-                    case Answer(token=token, payload=payload):
-                        self._answers.pop(token)(payload)
+                    case Answer(token=token):
+                        self._answers.pop(token)(reply)
+
+
+def _add_columns(db: sqlite3.Connection) -> None:
+    """A database recorded before the trials stored `loops` and `samples_taken` gets both: each old
+    trial's loops as app.recording.reader.read_trials infers them, and its rows as its samples
+    (all an ended trial had, then). Where its metrics were stored with other choices than the
+    ones its loops and law give (4 loops, input threshold 1 N: an earlier writer's), they are
+    computed again."""
+    present = {row[1] for row in db.execute(TRIALS_TABLE_INFO)}
+    missing = [name for name in ADDED_COLUMNS if name not in present]
+    if not missing:
+        return
+    for name in missing:
+        db.execute(f"ALTER TABLE trials ADD COLUMN {name} {ADDED_COLUMNS[name]}")
+    for trial in read_trials(db, "loops IS NULL"):
+        db.execute(SET_LOOPS, (trial.loops, trial.id))
+        if trial.status == "running":
+            continue
+        rows = read_samples(db, trial.id)
+        db.execute(SET_SAMPLES_TAKEN, (len(rows), trial.id))
+        params = stored_metric_params(trial)
+        if params != MetricParams() and trial.path_json is not None:
+            metrics = metrics_of(rows, path_from_dict(json.loads(trial.path_json)), params)
+            db.execute(SET_METRICS, (None if metrics is None else json.dumps(metrics), trial.id))
 
 
 def _mark_interrupted(db: sqlite3.Connection) -> None:
     """Trials a killed server left 'running' become 'interrupted', with their metrics."""
-    for trial_id, started_at, path_json in db.execute(SELECT_RUNNING).fetchall():
-        rows = read_samples(db, trial_id)
-        metrics = metrics_of(rows, path_from_dict(json.loads(path_json)))
-        ended_at = started_at + (float(rows[-1, 0]) if len(rows) else 0.0)
+    for trial in read_trials(db, "status = 'running'"):
+        rows = read_samples(db, trial.id)
+        metrics = (
+            None if trial.path_json is None
+            else metrics_of(rows, path_from_dict(json.loads(trial.path_json)),
+                            stored_metric_params(trial))
+        )  # fmt: skip
+        ended_at = trial.started_at + (float(rows[-1, 0]) if len(rows) else 0.0)
         metrics_json = None if metrics is None else json.dumps(metrics)
-        db.execute(END_TRIAL, ("interrupted", ended_at, metrics_json, trial_id))
+        db.execute(END_TRIAL, ("interrupted", ended_at, metrics_json, len(rows), trial.id))
 
 
 def _trial_dict(row: TrialRow) -> dict[str, Any]:

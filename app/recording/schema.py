@@ -2,12 +2,14 @@
 
     trials(id INTEGER PRIMARY KEY, session_id TEXT, volunteer_id TEXT, hand TEXT, mode TEXT,
            started_at REAL, ended_at REAL, status TEXT, params_json TEXT, path_json TEXT,
-           metrics_json TEXT)
+           metrics_json TEXT, loops INTEGER, samples_taken INTEGER)
     samples(trial_id INTEGER, k INTEGER, <one REAL column per name in SAMPLE_COLUMNS>)
 
-plus an index on samples(trial_id, k). The study's engineers read this layout directly, and
-databases written by earlier versions open unchanged, so it is kept exactly: the CREATE text
-below is what SQLite stores in sqlite_master (tests/test_recording_recorder.py holds a copy of it).
+plus an index on samples(trial_id, k). The study's engineers read this layout directly, so it
+changes only by added columns: the CREATE text below is what SQLite stores in sqlite_master
+(tests/test_recording_recorder.py holds a copy of the layout before `loops` and `samples_taken`). A
+database written before them gets both when a recorder next opens it (`ADD_COLUMNS`, filled by
+app.recording.recorder); until then, the reader reads them as NULL (`select_trials`).
 """
 
 from __future__ import annotations
@@ -35,8 +37,10 @@ class TrialRow(NamedTuple):
     ended_at: float | None
     """Unix time (s) of its end; None while running."""
     status: str
-    """'running' until it ends, then 'completed' or 'stopped'; 'interrupted' when its server
-    was killed first (marked at the next start)."""
+    """'running' until it ends, then 'completed' or 'stopped'; 'incomplete' when it ran its
+    loops but rows of it could not be written (a full disk: `samples_taken` says how many it
+    had);
+    'interrupted' when its server was killed first (marked at the next start)."""
     params_json: str | None
     """LawParams.as_dict() as JSON."""
     path_json: str | None
@@ -44,6 +48,14 @@ class TrialRow(NamedTuple):
     metrics_json: str | None
     """controller.metrics.TrialMetrics.as_dict() as JSON, non-finite values as null; None
     until it ends, or when its rows give no metrics."""
+    loops: int | None
+    """The loops the trial was run with (the first one training): what its metrics, and every
+    reader, judge it complete against. None only in a database recorded before pbsc stored it
+    and not opened by a recorder since (app.recording.reader.Reader.trials fills it in)."""
+    samples_taken: int | None
+    """The samples the trial had when it ended (the rows the writer received); fewer rows in
+    the samples table mean rows were lost. None while running (and for the trials of a
+    database recorded before pbsc stored it, until a recorder opens it)."""
 
 
 TRIAL_FIELDS = TrialRow._fields
@@ -54,24 +66,39 @@ SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS trials(
     id INTEGER PRIMARY KEY, session_id TEXT, volunteer_id TEXT, hand TEXT, mode TEXT,
     started_at REAL, ended_at REAL, status TEXT, params_json TEXT, path_json TEXT,
-    metrics_json TEXT);
+    metrics_json TEXT, loops INTEGER, samples_taken INTEGER);
 CREATE TABLE IF NOT EXISTS samples(trial_id INTEGER, k INTEGER, {_COLUMNS_SQL});
 CREATE INDEX IF NOT EXISTS samples_by_trial ON samples(trial_id, k);
 """
 """Creates the tables and the index where they do not exist yet (a script)."""
+ADDED_COLUMNS = {"loops": "INTEGER", "samples_taken": "INTEGER"}
+"""The trials' columns added since the first layout, with their types."""
+TRIALS_TABLE_INFO = "PRAGMA table_info(trials)"
+"""One row per column of the trials table; the name is its second field."""
 
 SAMPLES_TABLE_INFO = "PRAGMA table_info(samples)"
 """One row per column of the samples table; the name is its second field."""
 INSERT_TRIAL = f"INSERT INTO trials VALUES ({','.join('?' * len(TRIAL_FIELDS))})"
 """Parameters: a TrialRow."""
-END_TRIAL = "UPDATE trials SET status = ?, ended_at = ?, metrics_json = ? WHERE id = ?"
-"""Parameters: status, ended_at (Unix time, s), metrics_json, trial id."""
+END_TRIAL = (
+    "UPDATE trials SET status = ?, ended_at = ?, metrics_json = ?, samples_taken = ? WHERE id = ?"
+)
+"""Parameters: status, ended_at (Unix time, s), metrics_json, samples_taken, trial id."""
 INSERT_SAMPLE = f"INSERT INTO samples VALUES ({', '.join('?' * (2 + len(SAMPLE_COLUMNS)))})"
 """Parameters: trial id, k, then one value per name in SAMPLE_COLUMNS."""
-SELECT_RUNNING = "SELECT id, started_at, path_json FROM trials WHERE status = 'running'"
 LAST_TRIAL_ID = "SELECT COALESCE(MAX(id), 0) FROM trials"
-SELECT_TRIALS = f"SELECT {', '.join(TRIAL_FIELDS)} FROM trials ORDER BY id"
-SELECT_TRIAL = f"SELECT {', '.join(TRIAL_FIELDS)} FROM trials WHERE id = ?"
+
+
+def select_trials(present: set[str], where: str = "") -> str:
+    """The trials' rows in TRIAL_FIELDS order (NULL for a column the table does not have yet,
+    `present` being those it has), in id order, with the condition `where` if given."""
+    fields = ", ".join(name if name in present else f"NULL AS {name}" for name in TRIAL_FIELDS)
+    return f"SELECT {fields} FROM trials {f'WHERE {where} ' if where else ''}ORDER BY id"
+
+
+SET_LOOPS = "UPDATE trials SET loops = ? WHERE id = ?"
+SET_SAMPLES_TAKEN = "UPDATE trials SET samples_taken = ? WHERE id = ?"
+SET_METRICS = "UPDATE trials SET metrics_json = ? WHERE id = ?"
 COUNT_SAMPLES = "SELECT COUNT(*) FROM samples WHERE trial_id = ?"
 SELECT_SAMPLES = (
     "SELECT "

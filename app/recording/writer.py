@@ -19,6 +19,7 @@ import os
 import sqlite3
 import sys
 import time
+from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path as FilePath
 from typing import Any
@@ -27,17 +28,39 @@ import numpy as np
 
 from app.loop.samples import SAMPLE_COLUMNS
 from app.recording import messages
-from app.recording.recorder import WRITER_NICE, metrics_of
-from app.recording.schema import END_TRIAL, INSERT_SAMPLE, INSERT_TRIAL
+from app.recording.recorder import WRITER_NICE, metrics_of, stored_metric_params
+from app.recording.schema import END_TRIAL, INSERT_SAMPLE, INSERT_TRIAL, TrialRow
+from controller.metrics import MetricParams
 
 COMMIT_PERIOD = 0.2
 """Longest wall time (s) between two commits while rows are waiting."""
+RESUME_BYTES = 1 << 20
+"""Free room (bytes) on the database's disk, and under `max_bytes`, before writing is tried
+again while nothing is waiting to be written."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Ending:
+    """A trial's end, written when a transaction succeeds (its status then decided)."""
+
+    trial_id: int
+    status: str
+    ended_at: float
+    metrics_json: str | None
+    samples: int
 
 
 class Writer:
     """The database connection of the writer process, and each running trial's rows (for its
-    metrics at its end). With `db_path` None, or once writing failed, items are still taken and
-    answered, and metrics computed, but nothing is written."""
+    metrics at its end). With `db_path` None, or when it could not be opened, items are still
+    taken and answered, and metrics computed, but nothing is written.
+
+    A transaction that fails (a full disk, `max_bytes` reached, an I/O error) is rolled back:
+    its rows are lost and counted against their trials, its trials' beginnings and ends are
+    kept and written first by the next transaction that succeeds. A trial that lost rows and
+    was to end 'completed' ends 'incomplete'. The server is told of the failure and, once
+    writing succeeds again (it is tried at every commit, and every COMMIT_PERIOD while nothing
+    else is waiting), of the recovery (`Status`)."""
 
     def __init__(
         self, db_path: FilePath | None, max_bytes: int | None, replies: Connection
@@ -46,6 +69,13 @@ class Writer:
         self.replies = replies
         self.buffers: dict[int, list[np.ndarray]] = {}
         self.counts: dict[int, int] = {}
+        self.params: dict[int, MetricParams] = {}
+        self.lost: dict[int, int] = {}
+        """Rows per trial that could not be written (until its end is written)."""
+        self.unwritten: list[TrialRow | _Ending] = []
+        """Beginnings and ends of trials whose transaction failed, oldest first."""
+        self.failure: str | None = None
+        """Why the last transaction failed; None while writing succeeds."""
         self.db: sqlite3.Connection | None = None
         if db_path is None:
             return
@@ -56,17 +86,18 @@ class Writer:
                 (page,) = self.db.execute("PRAGMA page_size").fetchone()
                 self.db.execute(f"PRAGMA max_page_count = {max(1, max_bytes // page)}")
         except sqlite3.Error as error:
-            self.fail(f"cannot open {db_path}", error)
+            self.replies.send(messages.Status.failure(f"cannot open {db_path}", error))
+            self.close()
 
     def write(self, items: list[messages.Item]) -> None:
-        """Apply queued items in one transaction; then answer flushes and metrics callbacks."""
-        answers: list[messages.Answer] = []
-        statements: list[tuple[str, list[Any]]] = []
+        """Apply queued items in one transaction; then answer flushes and trials' ends."""
+        work: list[TrialRow | _Ending | tuple[int, list[Any]]] = []
         for item in items:
             match item:
                 case messages.Begin(trial=trial):
                     self.buffers[trial.id], self.counts[trial.id] = [], 0
-                    statements.append((INSERT_TRIAL, [trial]))
+                    self.params[trial.id] = stored_metric_params(trial)
+                    work.append(trial)
                 case messages.Rows(trial_id=trial_id, rows=rows):
                     k0 = self.counts.get(trial_id, 0)
                     self.counts[trial_id] = k0 + len(rows)
@@ -74,35 +105,102 @@ class Writer:
                     params = [
                         (trial_id, k0 + i, *row) for i, row in enumerate(np.asarray(rows).tolist())
                     ]
-                    statements.append((INSERT_SAMPLE, params))
+                    work.append((trial_id, params))
                 case messages.End(trial_id=trial_id, status=status, ended_at=ended_at, path=path):
                     blocks = self.buffers.pop(trial_id, [])
-                    self.counts.pop(trial_id, None)
+                    samples = self.counts.pop(trial_id, 0)
                     trial_rows = (
                         np.concatenate(blocks) if blocks else np.empty((0, len(SAMPLE_COLUMNS)))
                     )
-                    metrics = metrics_of(trial_rows, path)
+                    choices = self.params.pop(trial_id, None) or MetricParams()
+                    metrics = metrics_of(trial_rows, path, choices)
                     metrics_json = None if metrics is None else json.dumps(metrics)
-                    statements.append((END_TRIAL, [(status, ended_at, metrics_json, trial_id)]))
-                    if item.token is not None:
-                        answers.append(messages.Answer(item.token, metrics))
-                case messages.Flush(token=token):
-                    answers.append(messages.Answer(token, None))
-        if self.db is not None:
-            try:
-                self.db.execute("BEGIN IMMEDIATE")
-                for sql, params in statements:
-                    self.db.executemany(sql, params)
-                self.db.execute("COMMIT")
-            except sqlite3.Error as error:
-                self.fail(f"cannot write {self.db_path}", error)
-        for answer in answers:
-            self.replies.send(answer)
+                    work.append(_Ending(trial_id, status, ended_at, metrics_json, samples))
+        self.commit(work)
+        for item in items:
+            if isinstance(item, messages.Flush):
+                self.replies.send(messages.Answer(item.token, None))
+            elif isinstance(item, messages.End) and item.token is not None:
+                self.replies.send(messages.Answer(
+                    item.token, self._metrics_of(item.trial_id, work), self._status_of(item)
+                ))  # fmt: skip
 
-    def fail(self, what: str, error: Exception) -> None:
-        """Stop writing (rows are still kept for the metrics) and tell the server why."""
-        self.replies.send(messages.Status.failure(what, error))
-        self.close()
+    def commit(
+        self, work: list[TrialRow | _Ending | tuple[int, list[Any]]], room: bool = False
+    ) -> None:
+        """Write what is unwritten, then `work`, in one transaction (see the class). After a
+        failure, writing counts as recovered once rows are written, or with `room` (the disk
+        has room again): a trial's end alone may fit where rows do not."""
+        if self.db is None:
+            return
+        batch = [*self.unwritten, *work]
+        try:
+            self.db.execute("BEGIN IMMEDIATE")
+            for part in batch:
+                if isinstance(part, TrialRow):
+                    self.db.execute(INSERT_TRIAL, part)
+                elif isinstance(part, _Ending):
+                    status = self._ended_status(part.trial_id, part.status)
+                    self.db.execute(END_TRIAL, (status, part.ended_at, part.metrics_json,
+                                                part.samples, part.trial_id))  # fmt: skip
+                else:
+                    self.db.executemany(INSERT_SAMPLE, part[1])
+            self.db.execute("COMMIT")
+        except sqlite3.Error as error:
+            self._roll_back()
+            self.unwritten = [p for p in batch if isinstance(p, TrialRow | _Ending)]
+            for part in batch:
+                if isinstance(part, tuple):
+                    self.lost[part[0]] = self.lost.get(part[0], 0) + len(part[1])
+            failure = messages.Status.failure(f"cannot write {self.db_path}", error).message
+            if failure != self.failure:
+                self.replies.send(messages.Status(False, failure))
+            self.failure = failure
+            return
+        self.unwritten = []
+        for part in batch:
+            if isinstance(part, _Ending):
+                self.lost.pop(part.trial_id, None)
+        if self.failure is not None and (room or any(isinstance(p, tuple) for p in batch)):
+            self.failure = None
+            self.replies.send(messages.Status(True, f"recording to {self.db_path} again"))
+
+    def retry(self) -> None:
+        """After a failure, write what is unwritten (if anything) once there is room again."""
+        if self.db is None or self.failure is None or self.db_path is None:
+            return
+        try:
+            disk = os.statvfs(self.db_path.parent)
+            (pages,) = self.db.execute("PRAGMA page_count").fetchone()
+            (cap,) = self.db.execute("PRAGMA max_page_count").fetchone()
+            (page,) = self.db.execute("PRAGMA page_size").fetchone()
+        except (OSError, sqlite3.Error):
+            return
+        if min(disk.f_bavail * disk.f_frsize, (cap - pages) * page) >= RESUME_BYTES:
+            self.commit([], room=True)
+
+    def _ended_status(self, trial_id: int, status: str) -> str:
+        """A trial that lost rows does not end 'completed'."""
+        return "incomplete" if status == "completed" and self.lost.get(trial_id) else status
+
+    def _status_of(self, end: messages.End) -> str:
+        """The status `end`'s trial has, or will have once its end is written."""
+        return self._ended_status(end.trial_id, end.status)
+
+    @staticmethod
+    def _metrics_of(trial_id: int, work: list[Any]) -> dict[str, Any] | None:
+        for part in work:
+            if isinstance(part, _Ending) and part.trial_id == trial_id:
+                return None if part.metrics_json is None else json.loads(part.metrics_json)
+        return None
+
+    def _roll_back(self) -> None:
+        assert self.db is not None
+        if self.db.in_transaction:
+            try:
+                self.db.execute("ROLLBACK")
+            except sqlite3.Error:
+                pass
 
     def close(self) -> None:
         if self.db is not None:
@@ -134,6 +232,9 @@ def serve(items: Connection, writer: Writer) -> None:
         if due and pending:
             writer.write(pending)
             pending = []
+            last_commit = time.monotonic()
+        elif writer.failure is not None and time.monotonic() - last_commit >= COMMIT_PERIOD:
+            writer.retry()
             last_commit = time.monotonic()
         if isinstance(item, messages.Close):
             writer.close()

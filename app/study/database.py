@@ -9,13 +9,12 @@ from __future__ import annotations
 import json
 import pathlib
 
-from app.loop.trial import HANDS, TRIAL_LOOPS
-from app.recording.reader import Reader, ReadError
+from app.loop.trial import HANDS
+from app.recording.reader import Reader, ReadError, metric_params
 from app.study.order_effects import ProtocolData, from_database
 from app.study.trials import TrialRecord, record_from_rows
-from controller import LawParams, path_from_dict
+from controller import path_from_dict
 from controller.errors import PbscError
-from controller.metrics import MetricParams
 from controller.params import MODES
 
 DesignCell = tuple[str, str, str]
@@ -56,12 +55,6 @@ def load_protocol(file: str | pathlib.Path) -> ProtocolData | None:
 
 def _records(db: Reader, file: pathlib.Path) -> tuple[list[TrialRecord], list[str]]:
     trials = db.trials()
-    # A participant's protocol may have other loops per trial than TRIAL_LOOPS.
-    loops_of_participant = {p.id: p.loops for p in db.participants()}
-    loops_of = {
-        t.trial_id: loops_of_participant.get(t.participant_id, TRIAL_LOOPS)
-        for t in db.protocol_trials()
-    }
     problems: list[str] = []
     chosen: dict[DesignCell, TrialRecord] = {}
     tried: dict[DesignCell, list[str]] = {}
@@ -79,7 +72,7 @@ def _records(db: Reader, file: pathlib.Path) -> tuple[list[TrialRecord], list[st
             if trial.path_json is None:
                 raise ValueError("path_json is NULL")
             path = path_from_dict(json.loads(trial.path_json))
-            law = LawParams.from_dict(json.loads(trial.params_json or "{}"))
+            params = metric_params(trial)
         except (TypeError, ValueError) as e:
             tried.setdefault(key, []).append(f"#{trial.id} unreadable ({e})")
             continue
@@ -87,15 +80,13 @@ def _records(db: Reader, file: pathlib.Path) -> tuple[list[TrialRecord], list[st
         if len(rows) < 2:
             tried.setdefault(key, []).append(f"#{trial.id} {status} without samples")
             continue
-        loops = loops_of.get(trial.id, TRIAL_LOOPS)
-        params = MetricParams(loops=loops, input_threshold=law.input_threshold)
         record_status = "complete" if status == "completed" else status
         record = record_from_rows(vid, hand, mode, record_status, rows, path, params)
         if record.complete:
             chosen[key] = record
         else:
             tried.setdefault(key, []).append(
-                f"#{trial.id} {status}, {record.metrics.loops_completed} of {loops} loops"
+                f"#{trial.id} {status}, {record.metrics.loops_completed} of {params.loops} loops"
             )
     for vid in volunteers:
         for hand in HANDS:

@@ -9,8 +9,9 @@ questionnaire; the experimenter can pause, repeat the last trial, or abort.
     kept, marked repeated, and its step runs again; abort: a running trial is stopped (kept,
     incomplete) and the protocol ends.
 
-A trial that ends with fewer than its loops (stopped, or its session closed) is marked
-'incomplete' and stays in the database. The participant's view (`ParticipantView`) names the
+A trial that ends with fewer than its loops (stopped, or its session closed), or while its rows
+cannot be written (a full disk), is marked 'incomplete' and stays in the database; none starts
+while recording fails. The participant's view (`ParticipantView`) names the
 modes only by their labels; the experimenter's (`ExperimenterView`) adds the true modes. State
 changes that depend on time or on the session (a trial has ended, the rest is over) are applied
 by `refresh`, which every view calls: nothing runs in the background.
@@ -28,6 +29,7 @@ from app.live.session_api import SessionHandle
 from app.loop.conditions import CONDITIONS, LABELS, Assignment, Condition
 from app.recording.participants import ParticipantStore
 from app.recording.protocol_schema import ParticipantRow, ProtocolTrialRow
+from app.recording.recorder import RecordingUnavailable
 from controller.errors import PbscError
 
 STEPS = ("ready", "running", "rating", "rest", "final", "done", "aborted")
@@ -170,6 +172,9 @@ class ProtocolRun:
                     else f"position: every trial is done; {position} cannot start"
                 )
             self._require("ready", "start a trial")
+            snap = self.session.snapshot()
+            if not snap.recording:  # a participant's trial is run to be recorded
+                raise RecordingUnavailable(f"cannot start a trial: {snap.recording_message}")
             c = self.condition
             self.session.set_mode(c.mode)
             trial_id = self.session.start_trial(self.volunteer, c.hand, self.row.loops)
@@ -320,7 +325,10 @@ class ProtocolRun:
         if self.step == "running" and self._running is not None:
             snap = self.session.snapshot()
             if snap.closed or snap.trial_id != self._running or snap.trial_status != "running":
-                ended = snap.trial_id == self._running and snap.trial_status == "completed"
+                ended = (
+                    snap.trial_id == self._running and snap.trial_status == "completed"
+                    and snap.recording  # else rows of it may be lost (its stored status says)
+                )  # fmt: skip
                 outcome = "complete" if ended else "incomplete"
                 self.store.set_outcome(self._running, outcome)
                 self._trials[self._running] = self._trials[self._running]._replace(outcome=outcome)

@@ -36,7 +36,8 @@ WS_PERIOD = 0.02
 """Seconds between two state messages on the feedback WebSocket (50 Hz)."""
 WS_KEYS = snapshot_fields(
     "t", "x", "handle", "handle_active", "x_d", "rho", "mode", "autopilot", "trial_status",
-    "trial_id", "loops", "loop_count", "trial_time", "safety_ok", "safety_message", "rtf",
+    "trial_id", "loops", "loop_count", "trial_loops", "trial_time", "safety_ok",
+    "safety_message", "rtf",
 )  # fmt: skip
 """Snapshot fields in each `state` message of the feedback WebSocket."""
 WS_MAX_BYTES = 4096

@@ -34,7 +34,7 @@ from app.live.view.experimenter import StudyPanel
 from app.live.view.panel import CHART_EVERY, VIEW_RATE_HZ, Charts, FeedbackPanel, css
 from app.live.view.scene import ARROWS, SessionScene
 from app.loop.shapes import SHAPES, shaped_path, spec_path
-from app.loop.trial import HANDS, TRIAL_LOOPS
+from app.loop.trial import HANDS
 from controller import LawParams, ParameterError
 from controller.params import MODES
 from robot.look import Look, look
@@ -367,7 +367,8 @@ class _Tab:
         self.trial.content = (
             f"Trial: **{snap.trial_status}**"
             + (f" (#{snap.trial_id})" if snap.trial_id is not None else "")
-            + f" · loop {snap.loop_count} of {TRIAL_LOOPS} · {snap.trial_time:.1f} s"
+            + f" · loop {snap.loop_count} of {snap.trial_loops} · {snap.trial_time:.1f} s"
+            + ("" if snap.recording else f"\n\n**Not recording** — {snap.recording_message}")
         )
         self.readouts.content = _readouts(snap)
         self.charts.add(snap)

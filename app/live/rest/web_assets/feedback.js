@@ -13,7 +13,7 @@ const CIRCLE_SCREEN_SHARE = 0.3; // circle radius as a share of the shorter wind
 const canvas = document.getElementById("view");
 const ctx = canvas.getContext("2d");
 const dom = Object.fromEntries(
-  ["mode", "trial", "loops", "time", "safety", "updates", "status"].map((id) => [
+  ["mode", "trial", "loops", "loop-total", "time", "safety", "updates", "status"].map((id) => [
     id, document.getElementById(id),
   ]),
 );
@@ -109,6 +109,7 @@ function showState(s) {
   dom.mode.textContent = s.mode + (s.autopilot ? " (autopilot)" : "");
   dom.trial.textContent = s.trial_id === null ? "-" : `${s.trial_id} ${s.trial_status}`;
   dom.loops.textContent = String(s.loop_count);
+  dom["loop-total"].textContent = String(s.trial_loops);
   dom.time.textContent = s.trial_time.toFixed(1);
   dom.safety.textContent = s.safety_ok ? "" : s.safety_message;
   dom.updates.textContent = String(updates);
