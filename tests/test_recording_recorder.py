@@ -158,7 +158,8 @@ def test_a_database_of_the_old_layout_gains_loops_and_samples_and_reads_back(tmp
     assert recorder.begin_trial("s2", "V02", "dominant", "shared", {}, CIRCLE.as_dict()) == 4
     recorder.close()
 
-    records, problems = load_db(old)
+    study = load_db(old, "all")
+    records, problems = study.records, study.problems
     assert [(r.volunteer, r.hand, r.mode) for r in records] == [
         ("V01", "dominant", "shared"), ("P1", "dominant", "shared")
     ]  # fmt: skip

@@ -13,7 +13,11 @@ import sqlite3
 
 import numpy as np
 import pytest
+from test_recording_recorder import CIRCLE, circle_rows
 
+from app.loop.conditions import assign
+from app.recording.participants import ParticipantStore
+from app.recording.protocol_schema import ProtocolTrialRow
 from app.recording.recorder import Recorder
 from app.study import command
 from app.study import trials as study
@@ -265,6 +269,47 @@ def test_the_report_from_the_live_apps_sqlite_recomputes_metrics_and_names_what_
     assert from_db["eta_exec"] == pytest.approx(direct.metrics.eta_exec, rel=1e-12)
     assert from_db["rmspe"] == pytest.approx(direct.metrics.rmspe, rel=1e-12)
     assert "not recorded" in (out / "report.md").read_text()
+
+
+def test_the_report_of_a_database_analyses_its_protocol_trials_and_names_what_it_left_out(
+    tmp_path, capsys
+):
+    """A lab's database: a visitor's demo trial beside a 2-loop participant's protocol trial."""
+    db = tmp_path / "live.sqlite"
+    recorder = Recorder(db)
+    law, circle = LawParams().as_dict(), CIRCLE.as_dict()
+    demo = recorder.begin_trial("s1", "anonymous", "dominant", "shared", law, circle)
+    recorder.append(demo, np.array(circle_rows(6000)))
+    recorder.end_trial(demo, "completed", CIRCLE)
+    trial = recorder.begin_trial("s2", "P1", "dominant", "standalone", law, circle, loops=2)
+    recorder.append(trial, np.array(circle_rows(3000, loops=2.5)))
+    recorder.end_trial(trial, "completed", CIRCLE)
+    recorder.close()
+    store = ParticipantStore(db)
+    pid = store.create(0, 2, 0.0, lambda pid: assign(pid, 0).as_json()).id
+    store.add_trial(ProtocolTrialRow(trial, pid, 1, "dominant", "standalone", "A", "complete", 0))
+    store.close()
+
+    out = tmp_path / "report"
+    assert run_cli("--db", str(db), "--out", str(out)) == 0
+    printed = capsys.readouterr().out
+    assert "left out: 1 trial of anonymous, outside the protocol" in printed
+    frame = __import__("pandas").read_csv(out / "trials.csv")
+    assert frame[["volunteer", "mode", "complete"]].values.tolist() == [["P1", "standalone", True]]
+    report = (out / "report.md").read_text()
+    assert "the participants' protocol trials recorded in" in report
+    assert "1 trials, 1 complete (2 loops, the first discarded)" in report
+    assert "- 1 trial of anonymous, outside the protocol" in report
+
+    assert run_cli("--db", str(db), "--select", "anonymous", "--out", str(out)) == 0
+    assert "left out: 1 trial of P1, not selected" in capsys.readouterr().out
+    assert __import__("pandas").read_csv(out / "trials.csv")["volunteer"].tolist() == ["anonymous"]
+    assert run_cli("--db", str(db), "--select", "all", "--out", str(out)) == 0
+    assert len(__import__("pandas").read_csv(out / "trials.csv")) == 2
+    assert run_cli("--db", str(db), "--select", "V09", "--out", str(out)) == 2
+    assert "no trials of volunteer V09" in capsys.readouterr().err
+    assert run_cli("--select", "all", "--out", str(out)) == 2
+    assert "give --db" in capsys.readouterr().err
 
 
 def test_a_missing_or_foreign_database_exits_2(tmp_path, capsys):

@@ -148,13 +148,15 @@ class RecordedTrials:
         return self._reader().samples_csv(trial_id, block)
 
     def _reader(self) -> Reader:
-        """A fresh read-only reader (WAL lets it read while the writer writes)."""
-        if not self.ok or self.db_path is None:
+        """A fresh read-only reader (WAL lets it read while the writer writes, and while
+        writing fails: what was committed stays readable)."""
+        if self.db_path is None:
             raise RecordingUnavailable(self.message)
         try:
             return Reader(self.db_path)
         except ReadError as error:
-            raise RecordingUnavailable(f"cannot read {self.db_path}: {error.reason}") from error
+            why = self.message if not self.ok else f"cannot read {self.db_path}: {error.reason}"
+            raise RecordingUnavailable(why) from error
 
 
 class TrialIds:

@@ -1,7 +1,7 @@
 """The paper's user study (Sec. 3) with simulated volunteers, headless, and its report.
 
     pbsc study [--population FILE | --volunteers N] [--seed S] [--jobs N] [--dask ADDRESS] --out DIR
-    pbsc study --db FILE --out DIR
+    pbsc study --db FILE [--select protocol|all|ID,ID...] --out DIR
 
 Each volunteer traces the study's circle with each hand (dominant, non-dominant) in each mode
 (standalone, shared, impedance): 4 loops, the first discarded, on the bundled FR3 at 1 kHz
@@ -13,7 +13,9 @@ its result is the same however the trials are run (serially, `--jobs N` joblib p
 `app.study.sweep`: the same specs (`app.study.grid.cell_specs`) through the same engine.
 
 With `--db`, the same report is made from the trials the live app recorded in its SQLite file,
-grouped by volunteer id, hand and mode (metrics recomputed from the samples).
+grouped by volunteer id, hand and mode (metrics recomputed from the samples): the participants'
+protocol trials if it has any, else every trial, or what `--select` names; the report says what
+it left out.
 See docs/study.md.
 """
 
@@ -46,6 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     source.add_argument(
         "--db", metavar="FILE", help="report on trials recorded by the live app (SQLite)"
     )
+    parser.add_argument(
+        "--select", metavar="WHAT",
+        help="with --db: protocol (the participants' protocol trials, the default if there are "
+        "any), all (every trial), or volunteer ids separated by commas",
+    )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
     parser.add_argument("--jobs", type=int, default=1, metavar="N", help="parallel processes")
     parser.add_argument("--dask", metavar="ADDRESS", help="Dask scheduler to send trials to")
@@ -72,20 +79,26 @@ def run(args: argparse.Namespace) -> int:
     from app.study.report import write_report
 
     out = pathlib.Path(args.out)
+    if args.select is not None and not args.db:
+        print("pbsc study: --select chooses among recorded trials: give --db", file=sys.stderr)
+        return 2
     if args.db:
         try:
-            records, problems = load_db(args.db)
+            study = load_db(args.db, args.select)
             protocol = load_protocol(args.db)
         except DatabaseError as e:
             print(f"pbsc study: {e}", file=sys.stderr)
             return 2
         out.mkdir(parents=True, exist_ok=True)
         write_report(
-            records, out, source=f"trials recorded in {args.db}", problems=problems,
-            protocol=protocol,
+            study.records, out, source=f"{study.selection} recorded in {args.db}",
+            problems=study.problems, loops=study.loops, protocol=protocol,
+            left_out=study.left_out,
         )  # fmt: skip
-        for problem in problems:
+        for problem in study.problems:
             print(f"missing: {problem}")
+        for line in study.left_out:
+            print(f"left out: {line}")
         print(f"report: {out / 'report.md'}")
         return 0
     try:

@@ -60,12 +60,14 @@ def write_report(
     out: pathlib.Path,
     source: str,
     problems: list[str] | None = None,
-    loops: int = 4,
+    loops: int | None = 4,
     protocol: ProtocolData | None = None,
+    left_out: list[str] | None = None,
 ) -> dict[str, Any]:
     """Write trials.csv, summary.json, the figures and report.md / report.html into `out`;
-    return the summary. With `protocol`, the report adds its order effects and questionnaire
-    (app.study.order_effects)."""
+    return the summary. `loops`: the trials' loops (None: each its own); `left_out`: the
+    recorded trials not analysed, in words. With `protocol`, the report adds its order effects
+    and questionnaire (app.study.order_effects)."""
     problems = problems or []
     frame = trials_frame(records)
     frame.to_csv(out / "trials.csv", index=False)
@@ -75,6 +77,7 @@ def write_report(
         "trials": len(records),
         "complete_trials": int(frame["complete"].sum()) if len(frame) else 0,
         "problems": problems,
+        "left_out": left_out or [],
         "modes": mode_summary(frame),
         "hypotheses": {key: test.as_dict() for key, test in tests.items()},
     }
@@ -132,15 +135,18 @@ def document(
     summary: dict[str, Any],
     tests: dict[str, HypothesisTest],
     figures: list[Figure],
-    loops: int,
+    loops: int | None,
 ) -> list[Block]:
     """The report, block by block."""
+    each = "each trial's own loops" if loops is None else f"{loops} loops"
     blocks: list[Block] = [
         Heading("Study report", 1),
         Paragraph(f"Source: {summary['source']}."),
         Paragraph(f"{summary['trials']} trials, {summary['complete_trials']} complete "
-                  f"({loops} loops, the first discarded). Statistics use complete trials only."),
+                  f"({each}, the first discarded). Statistics use complete trials only."),
     ]  # fmt: skip
+    if summary["left_out"]:
+        blocks += [Paragraph("Left out (not selected):"), Items(tuple(summary["left_out"]))]
     if summary["problems"]:
         blocks += [Paragraph("Missing or incomplete:"), Items(tuple(summary["problems"]))]
     blocks += [Paragraph(t.warning, warning=True) for t in tests.values() if t.warning]

@@ -71,7 +71,7 @@ class Study:
         """The store on the recorder's database; RecordingUnavailable when recording is off."""
         with self._lock:
             if self._store is None:
-                if not self.recorder.ok or self.recorder.db_path is None:
+                if self.recorder.db_path is None:
                     raise RecordingUnavailable(f"participants: {self.recorder.message}")
                 try:
                     self._store = ParticipantStore(self.recorder.db_path)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 from app.live.session_api import SessionHandle
 from app.loop.conditions import CONDITIONS, LABELS, Assignment, Condition
-from app.recording.participants import ParticipantStore
+from app.recording.participants import ParticipantStore, ParticipantStoreError
 from app.recording.protocol_schema import ParticipantRow, ProtocolTrialRow
 from app.recording.recorder import RecordingUnavailable
 from controller.errors import PbscError
@@ -181,7 +181,11 @@ class ProtocolRun:
             row = ProtocolTrialRow(
                 trial_id, self.row.id, c.position, c.hand, c.mode, c.label, "running", 0
             )
-            self.store.add_trial(row)
+            try:
+                self.store.add_trial(row)
+            except ParticipantStoreError:  # not a protocol trial: it ends here, stopped
+                self.session.stop_trial()
+                raise
             self._trials[trial_id] = row
             self._running = self._last = trial_id
             self.step = "running"
