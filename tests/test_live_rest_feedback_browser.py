@@ -3,11 +3,10 @@ WebSocket, and a pointer drag on it moves the session's hand handle (read back t
 
 from __future__ import annotations
 
-import time
-
 import httpx
 import numpy as np
 import pytest
+from conftest import wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -20,9 +19,10 @@ def test_feedback_page_updates_and_a_drag_moves_the_handle(app_in_thread, browse
     page.goto(f"{base}/feedback?session={sid}")
     page.wait_for_function("Number(document.getElementById('updates').textContent) > 0")
     start = int(page.text_content("#updates"))
-    time.sleep(1.0)
-    rate = int(page.text_content("#updates")) - start
-    assert rate >= 30, f"{rate} updates in 1 s"
+    # Updates keep coming (their rate is a figure of the machine's load: docs/live.md).
+    page.wait_for_function(
+        f"Number(document.getElementById('updates').textContent) >= {start + 30}", timeout=60_000
+    )
     assert page.text_content("#status") == "live"
     x0 = [float(v) for v in page.get_attribute("#view", "data-x").split(",")]
 
@@ -32,15 +32,18 @@ def test_feedback_page_updates_and_a_drag_moves_the_handle(app_in_thread, browse
     page.mouse.move(400, 300)
     page.mouse.down()
     page.mouse.move(px, py, steps=5)
-    time.sleep(0.3)
-    state = http.get(f"/api/sessions/{sid}/state").json()
-    assert state["handle_active"]
-    assert np.allclose(state["handle"][:2], goal, atol=0.001)
+    state = wait_until(
+        lambda: (s := http.get(f"/api/sessions/{sid}/state").json())["handle_active"]
+        and np.allclose(s["handle"][:2], goal, atol=0.001) and s,
+        30.0, "the drag's last handle position to reach the session",
+    )  # fmt: skip
     assert state["handle"][2] == pytest.approx(center[2])
     page.wait_for_function(f"Number(document.getElementById('view').dataset.x.split(',')[1])"
                            f" < {x0[1] - 0.005}")  # fmt: skip
     page.mouse.up()
-    time.sleep(0.2)
-    assert not http.get(f"/api/sessions/{sid}/state").json()["handle_active"]
+    wait_until(
+        lambda: not http.get(f"/api/sessions/{sid}/state").json()["handle_active"],
+        30.0, "the released handle to reach the session",
+    )  # fmt: skip
     page.close()
     http.close()

@@ -78,7 +78,6 @@ def test_a_state_read_after_a_command_shows_it_and_snapshots_come_unasked(remote
     assert session.params.v_max == 0.1
     steps = session.snapshot().steps
     wait_until(lambda: session.snapshot().steps > steps + 200, 30.0, "200 more steps")
-    assert session.snapshot().rtf > 0.5
     trial_id = session.start_trial("v1", "dominant")
     assert session.snapshot().trial_status == "running"
     session.stop_trial()

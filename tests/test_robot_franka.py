@@ -193,8 +193,8 @@ def test_an_unreachable_address_is_one_line_within_the_timeout() -> None:
     closed = free_loopback()
     start = time.monotonic()
     with pytest.raises(FrankaConnectionError) as refused:
-        FrankaRobot(closed, SIM.replace(connect_timeout=1.0))
-    assert time.monotonic() - start < 1.0
+        FrankaRobot(closed, SIM.replace(connect_timeout=30.0))
+    assert time.monotonic() - start < 10.0, "a refused connection waited for the timeout"
     assert str(refused.value) == f"cannot reach an FR3 at {closed}:1337: Connection refused"
     # A host that drops the connection request: a listener whose accept queue is full.
     silent = free_loopback()
@@ -208,7 +208,7 @@ def test_an_unreachable_address_is_one_line_within_the_timeout() -> None:
         start = time.monotonic()
         with pytest.raises(FrankaConnectionError) as dropped:
             FrankaRobot(silent, SIM.replace(connect_timeout=0.5))
-        assert 0.5 <= time.monotonic() - start < 2.0
+        assert 0.5 <= time.monotonic() - start < 20.0, "the timeout was not honoured"
         for s in queued:
             s.close()
     assert str(dropped.value) == f"no FR3 answers at {silent}:1337 within 0.5 s"

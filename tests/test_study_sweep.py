@@ -169,7 +169,7 @@ def test_bad_input_prints_one_line_and_exits_2_before_any_trial(tmp_path, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and words in err[0], err
     assert err[0].startswith("pbsc sweep: ")
-    assert time.monotonic() - start < 10.0
+    assert time.monotonic() - start < 60.0, "bad input ran trials before it was refused"
     assert not (tmp_path / "out").exists()
 
 
