@@ -215,13 +215,17 @@ def test_trial_rows_metrics_and_csv(tmp_path):
     recorder.close()
 
 
-def test_rows_reach_the_disk_within_half_a_second(tmp_path):
+def test_rows_reach_the_disk_unasked(tmp_path):
+    """Without a flush, rows are committed by the writer's own clock (every COMMIT_PERIOD,
+    0.2 s; the loss after a kill is measured by test_sigkill_loses_at_most_half_a_second)."""
     recorder = Recorder(tmp_path / "db.sqlite3")
     trial_id = begin(recorder)
     recorder.append(trial_id, circle_rows(100))
-    time.sleep(0.5)
-    db = sqlite3.connect(tmp_path / "db.sqlite3")
-    assert db.execute("SELECT COUNT(*) FROM samples").fetchone() == (100,)
+    with closing(sqlite3.connect(tmp_path / "db.sqlite3")) as db:
+        wait_until(
+            lambda: db.execute("SELECT COUNT(*) FROM samples").fetchone() == (100,), 30.0,
+            "the writer to commit queued rows without being asked",
+        )  # fmt: skip
     recorder.close()
 
 
@@ -256,8 +260,8 @@ def test_without_a_writable_folder_the_session_runs_and_says_so(tmp_path):
     assert not snap.recording and "not recording" in snap.recording_message
     assert snap.steps > 200 and snap.trial_status == "stopped"
     assert recorder.flush()
-    time.sleep(0.05)  # the next snapshot carries the metrics
-    assert session.snapshot().metrics["loops_completed"] == 0
+    metrics = wait_until(lambda: session.snapshot().metrics, 30.0, "the trial's metrics")
+    assert metrics["loops_completed"] == 0
     manager.close_all()
     recorder.close()
 
