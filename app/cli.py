@@ -21,6 +21,7 @@ SUBCOMMANDS = {
     "bench": ("app.tools.bench", "time the law, the interface, the plant and the full loop"),
     "soak": ("app.tools.soak", "run concurrent volunteer-driven sessions for minutes, check them"),
     "export": ("app.recording.export", "write recorded trials as Parquet (one file per trial)"),
+    "db": ("app.recording.maintenance", "back up a database while it records, or check one"),
     "models": ("app.live.view.models", "show which FR3 model is drawn and which is simulated"),
     "sweep": ("app.study.sweep", "run the study over a grid of law constants and person traits"),
 }

@@ -19,6 +19,7 @@ import pytest
 from conftest import poll_json, running_demo, wait_until
 from test_recording_recorder import CIRCLE, begin, circle_rows
 
+from app.recording.maintenance import check
 from app.recording.participants import ParticipantStore, ParticipantStoreError
 from app.recording.recorder import Recorder
 
@@ -96,6 +97,8 @@ def test_a_full_disk_loses_only_the_rows_that_did_not_fit_and_recording_resumes(
     store.close()
     recorder.close()
     assert integrity(db_path) == ("ok",)
+    found = check(db_path)  # `pbsc db check` names the trial that lost rows, and only it
+    assert found.problems == [f"trial {trial_id}: 4000 samples taken, 200 rows"]
 
 
 @pytest.mark.slow

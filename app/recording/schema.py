@@ -115,3 +115,18 @@ SELECT_SAMPLE_BLOCK = (
 )
 """The next block of a trial's samples: k, then SAMPLE_COLUMNS. Parameters: trial id, the last k
 already read (exclusive), the last k to read (inclusive), the block's size."""
+
+# The backup and the check (app.recording.maintenance) -------------------------------------
+START_READ = "SELECT COUNT(*) FROM sqlite_master"
+"""A first read: inside BEGIN, it fixes the state of the database the transaction reads."""
+JOURNAL_MODE = "PRAGMA journal_mode"
+SINGLE_FILE = "PRAGMA journal_mode=DELETE"
+"""A copy as one file, without a WAL beside it (the backup copies the source's WAL mode)."""
+INTEGRITY_CHECK = "PRAGMA integrity_check"
+"""One row 'ok', or one row per problem found."""
+COUNT_TRIALS = "SELECT COUNT(*) FROM trials"
+COUNT_ROWS = "SELECT COUNT(*) FROM samples"
+SAMPLE_INDICES = (
+    "SELECT trial_id, COUNT(*), COUNT(DISTINCT k), MIN(k), MAX(k) FROM samples GROUP BY trial_id"
+)
+"""Per trial id of the samples table: its rows, its distinct k, its first and last k."""
