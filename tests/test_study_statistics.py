@@ -116,7 +116,8 @@ def study_frame(volunteers: int = 6, seed: int = 0) -> pd.DataFrame:
                              "eta_exec": 0.9 + person - worse + gain + rng.normal(0, 0.005),
                              "rmspe": 10 - 100 * gain + rng.normal(0, 1 + 20 * gain),
                              "force": 5 + 2 * (mode == "impedance") + rng.normal(0, 0.5),
-                             "command_variation": 50 + rng.normal(0, 3)})  # fmt: skip
+                             "command_variation": 50 + rng.normal(0, 3),
+                             "intervention_level": 100 - abs(rng.normal(2 + gain, 1))})  # fmt: skip
     return pd.DataFrame(rows)
 
 
@@ -157,8 +158,11 @@ def test_the_papers_tests_use_their_repeated_measures_anova_with_their_numbers()
 def test_every_test_is_in_the_summary_with_statistic_p_effect_size_and_gg():
     result = hypothesis_tests(study_frame())
     assert list(result)[: len(PAPER_TABLE1)] == list(PAPER_TABLE1)
-    assert set(result) == {*PAPER_TABLE1, *(c.key for c in COMPARISONS)}
-    for key in ("H1", "H1 eta_s", "SC-IC eta_exec", "SA-SC-IC eta_exec",
+    one_mode = {f"IL {code} vs 100 %" for code in ("SA", "SC", "IC")}
+    absolute = {"H3 |delta|", "H3' |delta|"}
+    assert set(result) == {*PAPER_TABLE1, *(c.key for c in COMPARISONS), *one_mode, *absolute}
+    for key in ("H1", "H1 eta_s", "H1 eta_h", "SA-SC eta_exec",
+                "spread SA-SC command_variation", "spread SA-SC intervention_level", "SC-IC eta_exec", "SA-SC-IC eta_exec",
                 "spread SA-SC-IC eta_exec", "spread SC-IC completion_time"):  # fmt: skip
         assert key in result
     summary = result["SA-SC-IC force"].as_dict()
@@ -169,6 +173,35 @@ def test_every_test_is_in_the_summary_with_statistic_p_effect_size_and_gg():
     # No column for completion time in this frame: the test says why instead of a number.
     missing = result["SC-IC completion_time"].as_dict()
     assert missing["p_value"] is None and "fewer than 2" in missing["note"]
+
+
+def test_il_is_tested_against_100_percent_by_the_one_sample_t_test():
+    from scipy import stats
+
+    frame = study_frame(volunteers=8)
+    result = hypothesis_tests(frame)
+    for mode, code in (("standalone", "SA"), ("shared", "SC"), ("impedance", "IC")):
+        per = frame[frame["mode"] == mode].groupby("volunteer")["intervention_level"].mean()
+        t = stats.ttest_1samp(per, 100.0)
+        test = result[f"IL {code} vs 100 %"]
+        assert test.anova is not None and test.n_subjects == 8
+        assert test.anova.first.f == pytest.approx(t.statistic**2)
+        assert test.anova.first.p == pytest.approx(t.pvalue)
+        assert test.value(mode) == pytest.approx(per.mean())
+
+
+def test_h3_on_the_size_of_the_gap_between_the_hands():
+    frame = study_frame(volunteers=6)
+    result = hypothesis_tests(frame)
+    done = frame[frame["mode"] != "impedance"]
+    wide = done.pivot_table(index=["volunteer", "mode"], columns="hand", values="eta_exec")
+    size = (wide["dominant"] - wide["non-dominant"]).abs().reset_index(name="gap")
+    expected = AnovaRM(size, "gap", "volunteer", within=["mode"]).fit().anova_table
+    test = result["H3 |delta|"]
+    assert test.anova is not None
+    assert test.anova.first.p == pytest.approx(expected.loc["mode", "Pr > F"])
+    assert test.value("shared") == pytest.approx(size[size["mode"] == "shared"]["gap"].mean())
+    assert result["H3' |delta|"].paper_p == "0.0421" and result["H3 |delta|"].paper_p == "0.848"
 
 
 def test_h3_prime_is_honest_about_its_selection_and_warns_on_few_volunteers():

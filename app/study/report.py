@@ -98,14 +98,17 @@ _TEST_HEAD = ("test", "data", "modes", "statistic", "p", "GG epsilon", "p (GG)",
               "partial eta^2", "generalised eta^2", "p (paper)", *MODES,
               "shared as expected")  # fmt: skip
 _GROUPS = (
-    ("Hypotheses (the paper's Table 1; H1 on eta_exec and on the logged eta_s)",
+    ("Hypotheses (the paper's Table 1; H1 on eta_exec, the logged eta_s and eta_h; H3 on the "
+     "signed and the absolute gap)",
      lambda t: t.key.startswith("H")),
     ("Shared against standalone and against impedance (the paper's text)",
      lambda t: len(t.modes) == 2 and not t.key.startswith(("H", "spread"))),
     ("Across the three modes (Greenhouse-Geisser corrected)",
      lambda t: len(t.modes) == 3 and not t.key.startswith("spread")),
-    ("Variance of performance and completion time between modes",
+    ("Variance between modes (performance, completion time, command variation, IL)",
      lambda t: t.key.startswith("spread")),
+    ("Intervention level against 100 % (the paper: close to 100 % in every mode)",
+     lambda t: len(t.modes) == 1),
 )  # fmt: skip
 """Sections of the tests in the report, each with the rule that picks its tests."""
 

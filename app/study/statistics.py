@@ -212,9 +212,15 @@ COMPARISONS: tuple[Comparison, ...] = (
     Comparison("eta_exec", "user performance (eta_exec)", _SA_SC, False, "higher", "0.0143", "H1"),
     Comparison("eta_s", "user performance (logged eta_s)", _SA_SC, False, "higher", "0.0143",
                "H1 eta_s"),
+    Comparison("eta_h", "the human command's performance (eta_h)", _SA_SC, False, "higher",
+               "0.0143", "H1 eta_h"),
+    Comparison("eta_exec", "global performance (eta_exec), as the text names it", _SA_SC, False,
+               "higher", "0.0319"),
     Comparison("rmspe", "average RMSPE", _SA_SC, False, "lower", "0.0423", "H2"),
     Comparison("rmspe", "RMSPE variance", _SA_SC, True, "lower", "0.0347", "H4"),
     Comparison("command_variation", "command variation", _SA_SC, False, "lower", "0.0395", "H5"),
+    Comparison("command_variation", "command variation variance", _SA_SC, True, "lower"),
+    Comparison("intervention_level", "intervention level variance", _SA_SC, True, "higher"),
     Comparison("exec_smoothness", "smoothness of v_s", _SA_SC, False, "higher", "<0.01"),
     Comparison("eta_exec", "performance (eta_exec)", _SC_IC, False, "higher", "<0.01"),
     Comparison("exec_smoothness", "smoothness of v_s", _SC_IC, False, "higher", "0.025"),
@@ -231,9 +237,14 @@ COMPARISONS: tuple[Comparison, ...] = (
                            ("completion_time", "completion time"))
       for modes, better in _SPREAD_SETS),
 )  # fmt: skip
-"""Every test but H3 and H3': Table 1's H1, H2, H4, H5 (and H1 on the logged eta_s), the
-comparisons of the paper's text (SA-SC and SC-IC), each metric across the three modes, and the
-variance of performance and completion time."""
+"""Every test but H3 and H3' and IL against 100 %: Table 1's H1, H2, H4, H5 (and H1 on the
+logged eta_s and on eta_h), the comparisons of the paper's text (SA-SC, with its global
+performance, and SC-IC), each metric across the three modes, and the variance of performance,
+completion time, command variation ("variance is lower in SC mode") and intervention level
+("increase in variance in Intervention Level") between modes."""
+IL_FULL = 100.0
+"""The intervention level the paper expects of a system that moves only on a human command
+("IL should be 100 %"; "in average, it is close to 100 % in all cases")."""
 
 _RM_TWO = "repeated-measures ANOVA, within mode x hand, subject volunteer; the mode effect"
 _RM_ONE = "repeated-measures ANOVA, within mode, subject volunteer (F = t^2 of the paired t-test)"
@@ -247,6 +258,16 @@ _WHY_SPREAD = (
     "within people rather than between independent groups"
 )
 _WHY_DELTA = "one value per volunteer and mode, so a one-way repeated-measures ANOVA over mode"
+_WHY_ABS_DELTA = (
+    "the claim is about the size of the gap between the hands (SC 'equalizes performance "
+    "between left/right hands'), not its sign: |delta| per volunteer and mode, then the same "
+    "one-way repeated-measures ANOVA"
+)
+_ONE_SAMPLE = "one-sample t-test against 100 % (F = t^2), subject volunteer (mean of the hands)"
+_WHY_IL = (
+    "the paper expects IL of 100 % (the system moves only on a human command) and finds it "
+    "close to 100 % in every mode: each volunteer's IL in the mode against that constant"
+)
 _WHY_TERCILE = (
     "the paper's restriction to people whose hands differ most. The selection uses the "
     "standalone delta itself, one of the two compared values: volunteers picked for a large "
@@ -348,8 +369,40 @@ def hypothesis_tests(frame: pd.DataFrame) -> dict[str, HypothesisTest]:
                    "its test says almost nothing")  # fmt: skip
         h3 = replace(h3, warning=warning)
     out["H3'"] = h3
+    size = delta.assign(delta=delta["delta"].abs())
+    out["H3 |delta|"] = _delta_test("H3 |delta|", size, "all volunteers", _WHY_ABS_DELTA, "|delta|")
+    chosen_size = size[size["volunteer"].isin(chosen["volunteer"])]
+    out["H3' |delta|"] = replace(
+        _delta_test("H3' |delta|", chosen_size, note, _WHY_ABS_DELTA, "|delta|"), warning=None
+    )
+    for mode in MODES:
+        test = _against_full(frame, mode)
+        out[test.key] = test
     first = {key: out.pop(key) for key in PAPER_TABLE1}
     return {**first, **out}
+
+
+def _against_full(frame: pd.DataFrame, mode: Mode) -> HypothesisTest:
+    """Intervention level in `mode` against IL_FULL: each volunteer's mean over the hands,
+    as a two-level design (the volunteer's IL, the constant) whose F is the t^2 of the
+    one-sample t-test."""
+    data = _complete_cells(frame, (mode,), "intervention_level")
+    per = data.groupby("volunteer")["intervention_level"].mean()
+    values = (_mean(per),)
+    n = len(per)
+    key = f"IL {MODE_CODES[mode]} vs 100 %"
+    what = f"intervention level against {IL_FULL:g} %"
+    if n < 2:
+        anova, note = None, "fewer than 2 volunteers with every cell"
+    elif float(per.std()) == 0.0:
+        anova, note = None, "intervention_level does not vary"
+    else:
+        pairs = np.column_stack([per.to_numpy(dtype=float), np.full(n, IL_FULL)])
+        anova, note = rm_anova(pairs), None
+    return HypothesisTest(
+        key=key, data=what, test=_ONE_SAMPLE, why=_WHY_IL, modes=(mode,), values=values,
+        n_subjects=n, anova=anova, paper_p="not reported", note=note,
+    )  # fmt: skip
 
 
 def _complete_cells(frame: pd.DataFrame, modes: tuple[Mode, ...], value: str) -> pd.DataFrame:
@@ -428,7 +481,7 @@ def _upper_tercile(delta: pd.DataFrame) -> tuple[pd.DataFrame, str]:
 
 
 def _delta_test(
-    key: str, delta: pd.DataFrame, chosen: str, why: str = _WHY_DELTA
+    key: str, delta: pd.DataFrame, chosen: str, why: str = _WHY_DELTA, what: str = "delta"
 ) -> HypothesisTest:
     def cube(d: pd.DataFrame) -> np.ndarray:
         wide = d.pivot_table(index="volunteer", columns="mode", values="delta")
@@ -437,8 +490,8 @@ def _delta_test(
     anova, n, note = _anova(delta, "delta", cube)
     values = tuple(_mean(delta[delta["mode"] == m]["delta"]) for m in _SA_SC)
     return HypothesisTest(
-        key=key, data=f"delta eta_hand per user ({chosen})", test=_RM_ONE, why=why,
+        key=key, data=f"{what} eta_hand per user ({chosen})", test=_RM_ONE, why=why,
         modes=_SA_SC, values=values, n_subjects=n, anova=anova, shared_is="lower",
-        paper_p=str(PAPER_TABLE1[key]), note=note,
+        paper_p=str(PAPER_TABLE1[key.split()[0]]), note=note,
         volunteers=tuple(sorted(delta["volunteer"].unique().tolist())),
     )  # fmt: skip
