@@ -7,7 +7,7 @@ DIR/trials.parquet holds one row per trial with the columns of the trials table 
 params, path and metrics as their JSON text); DIR/trial-ID.parquet holds a trial's samples in k
 order, one float64 column per name of SAMPLE_COLUMNS: the columns and values of its CSV
 (`GET /api/trials/ID/samples.csv`), exactly. Files are zstd-compressed. The rows are read through
-`Reader`, so the SQL stays in the schema; pyarrow is imported only here (and by the sweep).
+`Reader` (into Arrow in one pass), so the SQL stays in the schema.
 """
 
 from __future__ import annotations
@@ -19,11 +19,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from app.loop.samples import SAMPLE_COLUMNS
 from app.recording.reader import Reader, ReadError
 from app.recording.schema import TRIAL_FIELDS, TrialRow
 
@@ -34,14 +32,6 @@ COMPRESSION = "zstd"
 def trial_file(trial_id: int) -> str:
     """The name of a trial's samples file in an export folder."""
     return f"trial-{trial_id}.parquet"
-
-
-def samples_table(samples: np.ndarray) -> Any:
-    """A trial's rows (N, len(SAMPLE_COLUMNS)) as a pyarrow Table, one float64 column each."""
-    columns = np.asarray(samples, dtype=np.float64).reshape(-1, len(SAMPLE_COLUMNS)).T
-    return pa.table(
-        {name: pa.array(column) for name, column in zip(SAMPLE_COLUMNS, columns, strict=True)}
-    )
 
 
 def trials_table(rows: Sequence[TrialRow]) -> Any:
@@ -83,9 +73,7 @@ def export(db: Path, out: Path, trial_ids: Sequence[int] | None = None) -> list[
         pq.write_table(trials_table(rows), written[0], compression=COMPRESSION)
         for row in rows:
             written.append(out / trial_file(row.id))
-            pq.write_table(
-                samples_table(reader.samples(row.id)), written[-1], compression=COMPRESSION
-            )
+            pq.write_table(reader.samples_table(row.id), written[-1], compression=COMPRESSION)
     return written
 
 

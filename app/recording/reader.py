@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 from contextlib import closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path as FilePath
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -38,6 +38,7 @@ from app.recording.schema import (
     LAST_SAMPLE,
     SELECT_SAMPLE_BLOCK,
     SELECT_SAMPLES,
+    SELECT_SAMPLES_TYPED,
     TRIALS_TABLE_INFO,
     TrialRow,
     select_trials,
@@ -160,8 +161,29 @@ class Reader:
 
     def samples(self, trial_id: int) -> np.ndarray:
         """A trial's rows (N, len(SAMPLE_COLUMNS)) in k order."""
-        with self._errors():
-            return read_samples(self._db, trial_id)
+        table = self.samples_table(trial_id)
+        return np.column_stack([column.to_numpy() for column in table.columns]).reshape(
+            -1, len(SAMPLE_COLUMNS)
+        )
+
+    def samples_table(self, trial_id: int) -> Any:
+        """A trial's samples as a pyarrow Table, one float64 column per name of SAMPLE_COLUMNS
+        (NaN where SQLite holds NULL), in k order: read into Arrow in one pass through ADBC's
+        SQLite driver, several times faster than rows of Python floats (docs/recording.md)."""
+        import adbc_driver_sqlite.dbapi as adbc
+        import pyarrow.compute as pc
+
+        uri = f"{FilePath(self.db_path).resolve().as_uri()}?mode=ro"
+        try:
+            with adbc.connect(uri) as connection, connection.cursor() as cursor:
+                cursor.execute(SELECT_SAMPLES_TYPED, (trial_id,))
+                table = cursor.fetch_arrow_table().slice(1)
+        except adbc.Error as error:
+            raise ReadError(self.db_path, error) from None
+        nan = float("nan")
+        return table.from_arrays(
+            [pc.fill_null(column, nan) for column in table.columns], names=list(SAMPLE_COLUMNS)
+        )
 
     def samples_csv(self, trial_id: int, block: int) -> Iterator[str]:
         """A trial's samples as CSV text (header SAMPLE_COLUMNS; floats exact, repr): the rows

@@ -142,6 +142,11 @@ class RecordedTrials:
         with self._reader() as db:
             return db.samples(trial_id)
 
+    def samples_table(self, trial_id: int) -> Any:
+        """A trial's samples as a pyarrow Table (Reader.samples_table)."""
+        with self._reader() as db:
+            return db.samples_table(trial_id)
+
     def samples_csv(self, trial_id: int, block: int = 2000) -> Iterator[str]:
         """A trial's samples as CSV text (header SAMPLE_COLUMNS; floats exact, repr), read in
         blocks of `block` rows; the database is opened now, so errors raise here."""

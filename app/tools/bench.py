@@ -2,8 +2,10 @@
 
 `pbsc bench --law` prints the shared law's step time on the study circle; `pbsc bench --json`
 prints one JSON object: plant_step_us (a bare mj_step of the bundled model), law_step_us,
-interface_step_us, loop_step_us (one full step: plant, sensor, law, interface) and
-realtime_factor (1000 / loop_step_us), all medians of the same run.
+interface_step_us, loop_step_us (one full step: plant, sensor, law, interface),
+session_step_us (one full tick of a live session: the step, the autopilot's person, the
+trial's recording into a database, the statistics and the trail) and realtime_factor
+(1000 / loop_step_us), all medians of the same run.
 """
 
 from __future__ import annotations
@@ -12,14 +14,20 @@ import argparse
 import json
 import statistics
 import sys
+import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from app.live.scheduler import LoopScheduler
+from app.live.session import Session
 from app.loop.station import Station
+from app.recording.recorder import Recorder
 from controller import LawParams, make_law
+from controller.params import DT
 from robot.robot import Robot
 
 
@@ -53,6 +61,23 @@ def law_step_us(n: int) -> float:
     return median_us(lambda: law.step(x, f), n)
 
 
+def session_step_us(n: int) -> float:
+    """One live session's tick, in a trial driven by the autopilot and recorded into a
+    database in a temporary folder, stepped here instead of by its loop thread."""
+    with tempfile.TemporaryDirectory() as folder:
+        recorder = Recorder(Path(folder) / "bench.sqlite3")
+        scheduler = LoopScheduler(DT)
+        session = Session("bench", "headless", Robot(), recorder, scheduler=scheduler)
+        scheduler.remove(session)  # its loop thread ends: the ticks are timed here
+        session.set_autopilot(True)
+        session.start_trial("bench", "dominant", loops=100)
+        try:
+            return median_us(lambda: session.tick(0.0), n)
+        finally:
+            session.close()
+            recorder.close()
+
+
 def measure(n: int) -> dict[str, float]:
     robot = Robot()
     station = Station(robot, "shared")
@@ -69,11 +94,13 @@ def measure(n: int) -> dict[str, float]:
         force[0] = circling_push(station)
 
     loop = median_us(lambda: station.step(force[0]), n, prepare=push)
+    session = session_step_us(n)
     return {
         "plant_step_us": round(plant, 2),
         "law_step_us": round(law, 2),
         "interface_step_us": round(interface, 2),
         "loop_step_us": round(loop, 2),
+        "session_step_us": round(session, 2),
         "realtime_factor": round(1000.0 / loop, 1),
         "steps": n,
     }

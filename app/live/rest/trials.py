@@ -11,7 +11,7 @@ from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import Response, StreamingResponse
 
 from app.live.rest.problems import TrialId, problems
-from app.recording.export import parquet_bytes, samples_table
+from app.recording.export import parquet_bytes
 from app.recording.recorder import RecordedTrials, RecordingUnavailable
 
 TRIAL_REFUSALS: dict[type[Exception], int] = {RecordingUnavailable: 503}
@@ -77,7 +77,7 @@ def samples_csv(trial_id: TrialId, found: TrialFor, recorder: RecorderOf) -> Str
 )  # fmt: skip
 def samples_parquet(trial_id: TrialId, found: TrialFor, recorder: RecorderOf) -> Response:
     return Response(
-        parquet_bytes(samples_table(recorder.samples(trial_id))),
+        parquet_bytes(recorder.samples_table(trial_id)),
         media_type="application/vnd.apache.parquet",
         headers={"Content-Disposition": f'attachment; filename="trial-{trial_id}.parquet"'},
     )
