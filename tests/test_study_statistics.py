@@ -117,7 +117,8 @@ def study_frame(volunteers: int = 6, seed: int = 0) -> pd.DataFrame:
                              "rmspe": 10 - 100 * gain + rng.normal(0, 1 + 20 * gain),
                              "force": 5 + 2 * (mode == "impedance") + rng.normal(0, 0.5),
                              "command_variation": 50 + rng.normal(0, 3),
-                             "intervention_level": 100 - abs(rng.normal(2 + gain, 1))})  # fmt: skip
+                             "intervention_level": 100 - abs(rng.normal(2 + gain, 1)),
+                             })  # fmt: skip
     return pd.DataFrame(rows)
 
 
@@ -162,7 +163,8 @@ def test_every_test_is_in_the_summary_with_statistic_p_effect_size_and_gg():
     absolute = {"H3 |delta|", "H3' |delta|"}
     assert set(result) == {*PAPER_TABLE1, *(c.key for c in COMPARISONS), *one_mode, *absolute}
     for key in ("H1", "H1 eta_s", "H1 eta_h", "SA-SC eta_exec",
-                "spread SA-SC command_variation", "spread SA-SC intervention_level", "SC-IC eta_exec", "SA-SC-IC eta_exec",
+                "spread SA-SC command_variation", "spread SA-SC intervention_level",
+                "SC-IC eta_exec", "SA-SC-IC eta_exec",
                 "spread SA-SC-IC eta_exec", "spread SC-IC completion_time"):  # fmt: skip
         assert key in result
     summary = result["SA-SC-IC force"].as_dict()
