@@ -43,9 +43,10 @@ class Shots:
         self.page, self.folder = page, folder
         self.target = os.environ.get("PBSC_SCREENSHOTS")
 
-    def take(self, name: str) -> None:
+    def take(self, name: str, full_page: bool = False) -> None:
+        """`full_page`: the whole page, scrolled, rather than the window."""
         file = self.folder / f"{name}.png"
-        self.page.screenshot(path=str(file))
+        self.page.screenshot(path=str(file), full_page=full_page)
         if self.target:
             Path(self.target).mkdir(parents=True, exist_ok=True)
             shutil.copy(file, Path(self.target) / file.name)
@@ -114,13 +115,13 @@ def test_one_participant_runs_the_whole_protocol_in_the_browser(app_in_thread, b
         else:
             page.click(f"[data-comfort='{1 + c.position}']")
         if c.position == 1:
-            page.wait_for_function("document.getElementById('step').textContent.includes('rest')")
+            page.locator("#rest").wait_for()
             _seen(page, texts)
             shots.take("4-rest")
 
     page.locator("[data-rank]").first.wait_for(timeout=10_000)
     page.click("#submit-final")  # nothing answered yet: the page names what is missing
-    assert "answer or skip: rank of A" in page.inner_text("#question")
+    assert "Answer or skip these 21 items: Rank of mode A" in page.inner_text("#question")
     for label, rank in zip("ABC", ("2", "1", "skip"), strict=True):
         page.select_option(f"[data-rank='{label}']", rank)
     sliders = page.locator("[data-tlx]")
@@ -130,8 +131,9 @@ def test_one_participant_runs_the_whole_protocol_in_the_browser(app_in_thread, b
             page.check(f"[data-skip='{key}']")
         else:
             sliders.nth(i).fill(str(5 * (i % 21)))
+    assert not page.is_visible("[data-problem]")  # all answered or skipped: nothing missing
     _seen(page, texts)
-    shots.take("5-questionnaire")
+    shots.take("5-questionnaire", full_page=True)
     page.click("#submit-final")
     page.wait_for_function("document.getElementById('step').textContent.startsWith('done')")
     _seen(page, texts)

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from conftest import PAGE_TIMEOUT_MS, VIEWPORT, ServedApp, served_app, wait_until
 
+from app.live.protocol.registry import Study
 from app.live.view.scene import HANDLE_SCALE
 from app.live.view.viewer import Viewer
 from app.tools.harness import free_port
@@ -40,7 +41,7 @@ def viewer_and_app() -> Iterator[tuple[Viewer, ServedApp]]:
         # test_robot_look_browser.py)
         viewer = Viewer(
             app.manager, port=free_port(), feedback_url=f"{app.base}/feedback",
-            drawn=look(meshes=False),
+            drawn=look(meshes=False), study=Study(app.manager.recorder),
         )  # fmt: skip
         viewer.start()
         yield viewer, app
@@ -75,10 +76,10 @@ def contexts(viewer: Viewer) -> Iterator[list]:
     wait_until(lambda: not viewer.sessions(), GUI_WAIT, "the tabs' sessions to be freed")
 
 
-def _open_tab(contexts: list, browser, viewer: Viewer):
+def _open_tab(contexts: list, browser, viewer: Viewer, viewport: dict = VIEWPORT):
     """A new browser context on the viewer; returns (context, page, client id, session)."""
     before = set(viewer.sessions())
-    context = browser.new_context(viewport=VIEWPORT)
+    context = browser.new_context(viewport=viewport)
     context.set_default_timeout(PAGE_TIMEOUT_MS)  # every click and wait of the tab
     contexts.append(context)
     page = context.new_page()
@@ -128,6 +129,85 @@ def test_page_shows_the_arm_and_its_session(contexts, browser, viewer: Viewer) -
 
     wait_until(view_spread, 20.0, "the 3-D view to show the arm (it looks blank)")
     page.screenshot(path=SCREENSHOT)
+    _close_tab(viewer, context, session)
+
+
+FOLDERS = ("Control", "Trial", "Study", "Path", "Feedback display", "Law parameters", "Live")
+"""The GUI's folders, top to bottom."""
+FIRST_VISIT = {"width": 1400, "height": 900}
+"""A laptop's browser window (CSS px), where every folder's header must show."""
+HEADER_SHOWN = """e => {
+  const r = e.getBoundingClientRect();
+  const hit = document.elementFromPoint(r.left + r.width / 2, r.top + r.height / 2);
+  return r.bottom <= innerHeight && !!hit && (e.contains(hit) || hit === e.parentElement);
+}"""
+"""JS: whether an element is in the window and on top where it is (not clipped by the GUI
+panel's scrolling, nor covered)."""
+SEEN = 0.6
+"""Share of the circle that must be seen from the first camera (about 80 % is)."""
+
+
+def _settled(page, changed_from: np.ndarray | None = None) -> np.ndarray:
+    """RGB pixels of the page once the 3-D view has stopped changing (two screenshots 0.5 s
+    apart agree), and, given `changed_from`, differs from it (what was changed has arrived)."""
+    shots: list[np.ndarray] = []
+
+    def still() -> bool:
+        shots[:] = [*shots[-1:], iio.imread(page.screenshot())[..., :3].astype(int)]
+        if (
+            changed_from is not None
+            and (np.abs(shots[-1] - changed_from).max(axis=2) > 40).sum() < 20
+        ):
+            return False
+        return len(shots) == 2 and np.abs(shots[1] - shots[0]).mean() < 0.3
+
+    wait_until(still, GUI_WAIT, "the 3-D view to show the change and settle", 0.5)
+    return shots[-1]
+
+
+def _seen_share(camera, points: np.ndarray, shown: np.ndarray, hidden: np.ndarray) -> float:
+    """Share of `points` (world m) whose pixel, within 2 px, differs between two screenshots
+    with and without what is drawn there."""
+    differs = np.abs(shown - hidden).max(axis=2) > 40
+    seen = []
+    for x, y in (np.rint(_project(camera, p)).astype(int) for p in points):
+        seen.append(bool(differs[max(0, y - 2) : y + 3, max(0, x - 2) : x + 3].any()))
+    return float(np.mean(seen))
+
+
+def test_a_first_visit_sees_the_task_and_every_folder(contexts, browser, viewer: Viewer) -> None:
+    """At 1400x900: the how-to text and every folder's header show without scrolling; from the
+    first camera the blue circle is mostly seen (through the translucent forearm) and the hand
+    handle's label is drawn over the arm."""
+    context, page, client_id, session = _open_tab(contexts, browser, viewer, FIRST_VISIT)
+    page.get_by_text("Law parameters").wait_for()
+    assert page.get_by_text("How to").first.is_visible()
+    for name in FOLDERS:
+        header = page.get_by_text(name, exact=True).first
+        shown = header.evaluate(HEADER_SHOWN)
+        assert shown, f"the {name} folder's header is not in the 1400x900 window"
+
+    page.add_style_tag(content="#webgl-software-rendering { display: none }")
+    scene = viewer.tab_scene(client_id)
+    camera = viewer.server.get_clients()[client_id].camera
+    with_all = _settled(page)
+    scene.path_node.visible = False
+    without_path = _settled(page, with_all)
+    scene.path_node.visible = True
+    path = session.path
+    ring = np.array([path.point(s) for s in np.linspace(0.0, 1.0, 120, endpoint=False)])
+    share = _seen_share(camera, ring, with_all, without_path)
+    assert share >= SEEN, f"only {share:.0%} of the circle is seen from the first camera"
+
+    with_all = _settled(page, without_path)
+    scene.handle_label.visible = False
+    without_label = _settled(page, with_all)
+    scene.handle_label.visible = True
+    label = np.abs(with_all - without_label).max(axis=2) > 40
+    assert label.sum() > 100, "the hand handle's label is not seen"
+    rows, cols = np.nonzero(label)
+    at = _project(camera, session.snapshot().handle)
+    assert np.hypot(cols.min() - at[0], rows.max() - at[1]) < 60, "the label is not at the handle"
     _close_tab(viewer, context, session)
 
 

@@ -8,6 +8,7 @@ shows labels only; this panel is the experimenter's and names the modes.
 
 from __future__ import annotations
 
+import html
 from collections.abc import Callable
 from typing import TypeVar
 
@@ -46,7 +47,7 @@ class StudyPanel:
             controls = gui.add_button_group("Protocol", ("Pause", "Resume", "Repeat", "Abort"))
             export = gui.add_button("Export participant (zip)")
             withdraw = gui.add_button("Withdraw participant...", color="red")
-            self.status = gui.add_markdown("No protocol on this session.")
+            self.status = gui.add_html(_html_block("No protocol on this session."))
 
         @create.on_click
         def _(_: viser.GuiEvent) -> None:
@@ -127,22 +128,51 @@ class StudyPanel:
                 modal.close()
 
 
+CELL = "padding: 2px 8px; border-bottom: 1px solid rgba(128, 128, 128, 0.35); text-align: left"
+"""Style of the order table's cells: padded and ruled, so that its columns stand apart."""
+ORDER_COLUMNS = ("#", "hand", "mode", "label", "trials")
+
+
+def _html_block(inner: str) -> str:
+    """`inner` (HTML) padded as the GUI's markdown is."""
+    return f'<div style="padding: 0 0.75em; font-size: 0.875em; line-height: 1.5">{inner}</div>'
+
+
 def _describe(view: ExperimenterView) -> str:
-    """The experimenter's view as markdown: the step, and the order with the true modes."""
+    """The experimenter's view as HTML: where the protocol is, and the order with the true
+    modes, one row per trial of it, in a table whose cells are padded apart."""
     p = view.participant
-    lines = [
-        f"**Participant {p.participant}** · step **{p.step}**"
-        + (" · **paused**" if p.paused else "")
-        + (f" · rest {p.rest_left:.0f} s" if p.step == "rest" else ""),
-        f"Now: trial {p.position} of {p.of}, {p.hand}, **{view.mode}** (label {p.label})",
-        "",
-        "| # | hand | mode | label | trials |",
-        "|---|---|---|---|---|",
-    ]
+    lines = [f"<b>Participant {p.participant}</b>"]
+    if p.step == "done":
+        lines.append(f"Protocol <b>done</b>: all {p.of} trials and the end questionnaire")
+    elif p.step == "aborted":
+        lines.append("Protocol <b>aborted</b>")
+    elif p.step == "final":
+        lines.append(f"All {p.of} trials done · the end questionnaire is open")
+    else:
+        state = f"step <b>{p.step}</b>" + (" · <b>paused</b>" if p.paused else "")
+        if p.step == "rest":
+            state += f" · rest {p.rest_left:.0f} s"
+        lines.append(state)
+        when = "Next" if p.step == "rest" else "Now"
+        lines.append(
+            f"{when}: trial {p.position} of {p.of}, {html.escape(p.hand)}, "
+            f"<b>{html.escape(view.mode)}</b> (label {html.escape(p.label)})"
+        )
+    head = "".join(f'<th style="{CELL}">{name}</th>' for name in ORDER_COLUMNS)
+    rows = []
     for s in view.order:
         trials = ", ".join(
             f"#{tid} {outcome}" + (" (repeated)" if repeated else "")
             for tid, outcome, repeated in s.trials
         )
-        lines.append(f"| {s.position} | {s.hand} | {s.mode} | {s.label} | {trials or '-'} |")
-    return "\n".join(lines)
+        cells = (str(s.position), s.hand, s.mode, s.label, trials or "-")
+        rows.append(
+            "<tr>" + "".join(f'<td style="{CELL}">{html.escape(c)}</td>' for c in cells) + "</tr>"
+        )
+    table = (
+        f'<table style="border-collapse: collapse; margin-top: 0.5em"><tr>{head}</tr>'
+        + "".join(rows)
+        + "</table>"
+    )
+    return _html_block("<br>".join(lines) + table)

@@ -24,6 +24,17 @@ from robot.model import JOINT_NAMES
 
 HANDLE_SCALE = 0.08
 """Size of the hand handle's gizmo (m): the length of its two arrows."""
+HANDLE_LABEL = "hand handle: drag its arrows"
+"""The label drawn over the hand handle (on top of the arm, so that it is found)."""
+PATH_COLOR = (76, 141, 255)
+"""The path's colour: the feedback page's blue circle (#4c8dff)."""
+PATH_THICKNESS = 4.0
+"""The path's line width (screen px)."""
+PATH_CHEVRONS = (0.125, 0.375, 0.625, 0.875)
+"""Where along the path (s) an arrowhead shows the direction to trace."""
+SEE_THROUGH = {"forearm": 0.45}
+"""Geoms drawn translucent, by name, with their opacity: the forearm encloses the EE, the hand
+handle and the near half of the circle, which the first camera would not show through it."""
 
 _VISIBLE_GEOM_GROUPS = (0, 1, 2)
 """MuJoCo's default visible geom groups; higher groups hold collision or helper geoms."""
@@ -65,6 +76,7 @@ class ArmNodes:
         self._qpos = np.array([model.joint(name).qposadr[0] for name in JOINT_NAMES])
         mujoco.mj_kinematics(model, self._data)
         geoms: dict[int, list[int]] = {}
+        see_through: list[tuple[int, float]] = []
         for g in range(model.ngeom):
             if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE:
                 scene.add_grid(
@@ -77,7 +89,12 @@ class ArmNodes:
                     plane_opacity=0.2,
                 )
             elif model.geom_rgba[g, 3] > 0 and model.geom_group[g] in _VISIBLE_GEOM_GROUPS:
-                geoms.setdefault(int(model.geom_bodyid[g]), []).append(g)
+                if model.geom(g).name in SEE_THROUGH:
+                    see_through.append((g, SEE_THROUGH[model.geom(g).name]))
+                else:
+                    geoms.setdefault(int(model.geom_bodyid[g]), []).append(g)
+        for g, _ in see_through:
+            geoms.setdefault(int(model.geom_bodyid[g]), [])
         self._frames: list[tuple[int, viser.FrameHandle]] = []
         self._all_frames: list[viser.FrameHandle] = []
         for body, ids in geoms.items():
@@ -86,8 +103,11 @@ class ArmNodes:
                 name, show_axes=False, position=self._data.xpos[body], wxyz=self._data.xquat[body]
             )
             self._all_frames.append(frame)
-            for k, sub in enumerate(group_geoms_by_visual_compat(model, ids)):
+            for k, sub in enumerate(group_geoms_by_visual_compat(model, ids) if ids else ()):
                 scene.add_mesh_trimesh(f"{name}/geoms{k}", merge_geoms(model, sub))
+            for g, opacity in see_through:
+                if model.geom_bodyid[g] == body:
+                    _add_translucent(scene, f"{name}/{model.geom(g).name}", model, g, opacity)
             if model.body_weldid[body] != 0:
                 self._frames.append((body, frame))
         self.names = tuple(f"{root}/{get_body_name(model, b)}" for b in geoms)
@@ -111,6 +131,26 @@ class ArmNodes:
         for body, frame in self._frames:
             frame.position = data.xpos[body]
             frame.wxyz = data.xquat[body]
+
+
+def _add_translucent(
+    scene: viser.SceneApi, name: str, model: mujoco.MjModel, geom: int, opacity: float
+) -> None:
+    """Geom `geom` of `model` as one translucent mesh in its flat colour (its material's, else
+    its own, as mjviser colours it), in its body's frame."""
+    mesh = merge_geoms(model, [geom])
+    material = model.geom_matid[geom]
+    rgba = model.mat_rgba[material] if material >= 0 else model.geom_rgba[geom]
+    r, g, b = (round(255 * float(np.clip(c, 0.0, 1.0))) for c in rgba[:3])
+    scene.add_mesh_simple(
+        name,
+        np.asarray(mesh.vertices, dtype=np.float32),
+        np.asarray(mesh.faces, dtype=np.uint32),
+        color=(r, g, b),
+        opacity=opacity,
+        cast_shadow=False,
+        receive_shadow=False,
+    )
 
 
 class SessionScene:
@@ -169,6 +209,9 @@ class SessionScene:
             disable_rotations=True,
             depth_test=False,
         )
+        self.handle_label = scene.add_label(
+            "/handle/label", HANDLE_LABEL, position=(0.0, 0.0, 0.02), anchor="bottom-left"
+        )
 
         @self.handle.on_update
         async def _(event: viser.TransformControlsEvent) -> None:
@@ -177,18 +220,30 @@ class SessionScene:
             on_drag(event.phase, np.asarray(event.target.position, dtype=float))
 
     def draw_path(self, path: Path) -> None:
-        """Draw `path` (replacing the one drawn): a polyline's own vertices, a circle's 128."""
+        """Draw `path` (replacing the one drawn): a polyline's own vertices, a circle's 128, in
+        PATH_COLOR, with an arrowhead at each of PATH_CHEVRONS pointing the way to trace."""
         if isinstance(path, Polyline):
             ring = np.vstack([path.points, path.points[:1]]) if path.closed else path.points
         else:
             ring = np.array([path.point(s) for s in np.linspace(0.0, 1.0, 129)])
         self.path = path
-        self._scene.add_line_segments(
+        self.path_node = self._scene.add_line_segments(
             "/path",
             np.stack([ring[:-1], ring[1:]], axis=1),
-            (40, 40, 40),
-            thickness=2.0,
+            PATH_COLOR,
+            thickness=PATH_THICKNESS,
             thickness_units="screen",
+        )
+        heads = np.array(
+            [[path.point(s) - 0.008 * path.tangent(s), path.point(s)] for s in PATH_CHEVRONS]
+        )
+        self._scene.add_arrows(
+            "/path_direction",
+            heads.astype(np.float32),
+            PATH_COLOR,
+            shaft_radius=0.001,
+            head_radius=0.005,
+            head_length=0.01,
         )
 
     def update(self, snap: Snapshot, handle_free: bool) -> None:

@@ -14,6 +14,7 @@ sessions' 1 kHz loops never wait on it or on a browser. See docs/viewer.md.
 
 from __future__ import annotations
 
+import html
 import json
 import logging
 import math
@@ -55,18 +56,31 @@ PARAM_SETTLE = 0.4
 """A typed parameter is applied once it has not changed for this long (s), so that the law is
 not restarted at every keystroke."""
 CAMERA_PRESETS = ("3-D", "Top-down")
+HOW_TO = (
+    "<b>How to</b> · Drag the red or green arrow at the gripper (the hand handle) around the "
+    "<b>blue circle</b>, the way its arrowheads point, or the yellow dot on the "
+    '<a href="{link}" target="_blank">feedback display</a> (the study\'s screen). '
+    "<b>Mode</b>: <i>standalone</i> only complies, <i>shared</i> blends you and the robot (the "
+    "paper's law), <i>impedance</i> pulls you to the circle."
+)
+"""What a first visit reads at the top of the GUI (HTML; `{link}`: the feedback page): what to
+drag, where the feedback page is, what the modes are."""
 Value = TypeVar("Value")
 
 
 def _camera_pose(preset: str, center: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """(position m, look_at m, vertical fov rad) of a camera preset around the path's centre.
-    3-D shows the whole arm from the person's side (+x); top-down looks straight down from high
-    above the hand, +x (away from the robot's base) up the screen, as the feedback panel."""
+    3-D shows the whole arm and the task from the person's side (+x) and left (-y); top-down
+    looks straight down from high above the hand, +x (away from the robot's base) up the
+    screen, as the feedback panel."""
     if preset == "Top-down":
         return center + np.array([-1e-3, 0.0, 1.0]), center, math.radians(25.0)
+    # From the person's left, 33 degrees above the circle's plane: the forearm, which lies
+    # along y, is seen nearly end-on and hides little of the circle (~80 % of it is seen, the
+    # rest behind the hand), which shows round enough to read its arrowheads.
     return (
-        center + np.array([0.55, -0.60, 0.30]),
-        center + np.array([-0.22, 0.0, -0.12]),
+        center + np.array([0.37, -0.85, 0.50]),
+        center + np.array([-0.07, 0.0, -0.12]),
         math.radians(50.0),
     )
 
@@ -159,29 +173,25 @@ class _Tab:
         snap = session.snapshot()
         gui.add_markdown(f"**pbsc** · session `{session.id}`")
         gui.add_html(
-            f'<div style="padding: 0 0.75em"><a href="{feedback_link}" target="_blank">'
-            "Open the feedback display</a></div>"
+            '<div style="padding: 0 0.75em; font-size: 0.875em; line-height: 1.45">'
+            + HOW_TO.format(link=html.escape(feedback_link))
+            + f'<br><a href="{html.escape(feedback_link)}" target="_blank">Open the feedback '
+            "display</a></div>"
         )
+        # The folders used most are open, the others closed and last but Live, so that every
+        # folder's header fits in a 1400x900 window.
         with gui.add_folder("Control"):
             self.mode = gui.add_dropdown("Mode", MODES, initial_value=session.mode)
             self.autopilot = gui.add_checkbox(
-                "Simulated volunteer",
+                "Autopilot",
                 snap.autopilot,
                 hint="A simulated volunteer pushes the forearm instead of the mouse handle.",
             )
             self.safety = gui.add_markdown("")
-            self.recover = gui.add_button("Recover", disabled=True, color="red")
+            self.recover = gui.add_button("Recover", disabled=True, color="red", visible=False)
             camera = gui.add_button_group("Camera", CAMERA_PRESETS)
             show_arm = gui.add_checkbox(
                 "Show arm", True, hint="Hide the arm to see the circle, the trail and the arrows."
-            )
-        with gui.add_folder("Path"):
-            path_shape = gui.add_dropdown(
-                "Path", SHAPES, initial_value=SHAPES[0], hint="The path traced (not during trials)."
-            )
-            path_file = gui.add_upload_button(
-                "Path from file",
-                hint='A JSON file {"points": [[x, y, z], ...], "three_d": false}, world m.',
             )
         with gui.add_folder("Trial"):
             self.volunteer = gui.add_text("Volunteer id", "V01")
@@ -194,10 +204,15 @@ class _Tab:
             None if self.study is None
             else StudyPanel(gui, self.client, self.study, session, self._notify)
         )  # fmt: skip
-        with gui.add_folder("Live"):
-            self.readouts = gui.add_markdown("")
-            self.charts = Charts(gui)
-        with gui.add_folder("Feedback display"):
+        with gui.add_folder("Path", expand_by_default=False):
+            path_shape = gui.add_dropdown(
+                "Path", SHAPES, initial_value=SHAPES[0], hint="The path traced (not during trials)."
+            )
+            path_file = gui.add_upload_button(
+                "Path from file",
+                hint='A JSON file {"points": [[x, y, z], ...], "three_d": false}, world m.',
+            )
+        with gui.add_folder("Feedback display", expand_by_default=False):
             self.panel = FeedbackPanel(session.path)
             self.panel_image = gui.add_image(
                 self.panel.draw(snap.trail, snap.x, snap.x_d),
@@ -212,6 +227,9 @@ class _Tab:
             self.param_error = gui.add_markdown("")
             self.params = {row["name"]: self._param_input(gui, row) for row in LawParams.table()}
             gui.add_markdown(_range_table())
+        with gui.add_folder("Live"):
+            self.readouts = gui.add_markdown("")
+            self.charts = Charts(gui)
 
         # A refused choice is put back to the session's; a carried-out one is shown from then
         # on by the snapshots (`_update_gui`).
@@ -364,6 +382,7 @@ class _Tab:
             "Safety: **ok**" if ok else f"Safety: **stopped** — {snap.safety_message}"
         )
         self.recover.disabled = ok
+        self.recover.visible = not ok
         self.trial.content = (
             f"Trial: **{snap.trial_status}**"
             + (f" (#{snap.trial_id})" if snap.trial_id is not None else "")

@@ -1,9 +1,13 @@
 // The study's feedback display: the target circle, the current position and the trail, seen
 // from above with world +x (away from the robot's base) up the screen and +y to the left, as
-// the 3-D view's top-down camera and panel; clockwise on screen is clockwise from above. A pointer drag moves the session's hand handle; pointer up releases.
-// Protocol (app/api.py): the server sends "hello" (path, trail, reach) then "state" messages;
-// the page sends {"type":"handle","x":..,"y":..} (world m) and {"type":"release"}; the server
-// applies the latest handle at most every 1/120 s.
+// the 3-D view's top-down camera and panel; clockwise on screen is clockwise from above. A
+// pointer drag moves the session's hand handle; pointer up releases. Until a trial runs, a line
+// under the canvas says what to do ("Drag the yellow dot around the blue circle, clockwise, 4
+// times."), from the session's path and the trial's loops; a participant's protocol page
+// (protocol.js, body.participant) shows its own step instead.
+// Protocol (app/live/rest/feedback.py): the server sends "hello" (path, trail, reach) then
+// "state" messages; the page sends {"type":"handle","x":..,"y":..} (world m) and
+// {"type":"release"}; the server applies the latest handle at most every 1/120 s.
 "use strict";
 
 const TRAIL_SECONDS = 10;
@@ -13,14 +17,17 @@ const CIRCLE_SCREEN_SHARE = 0.3; // circle radius as a share of the shorter wind
 const canvas = document.getElementById("view");
 const ctx = canvas.getContext("2d");
 const dom = Object.fromEntries(
-  ["mode", "trial", "loops", "loop-total", "time", "safety", "updates", "status"].map((id) => [
+  [
+    "mode", "trial", "loops", "loop-total", "time", "safety", "updates", "status", "instruction",
+    "instruction-text",
+  ].map((id) => [
     id, document.getElementById(id),
   ]),
 );
 const query = new URLSearchParams(location.search);
 const sessionId = query.get("session");
-// The server's access token, when it requires one (app/api.py TokenGuard): this page's own
-// ?token= is passed on to the WebSocket.
+// The server's access token, when it requires one (app/live/rest/guard.py, TokenGuard): this
+// page's own ?token= is passed on to the WebSocket.
 const token = query.get("token");
 
 let path = null;     // a circle {center: [x, y, z], radius} or a polyline {points}, in m
@@ -58,8 +65,39 @@ function toWorld(px, py) {
 
 function resize() {
   const ratio = window.devicePixelRatio || 1;
-  canvas.width = Math.round(canvas.clientWidth * ratio);
-  canvas.height = Math.round(canvas.clientHeight * ratio);
+  canvas.width = Math.max(1, Math.round(canvas.clientWidth * ratio));
+  canvas.height = Math.max(1, Math.round(canvas.clientHeight * ratio));
+}
+
+// Whether the path runs clockwise seen from above: a circle says so; a polyline's turn is the
+// sign of its shoelace area, as controller.paths.Polyline computes it.
+function clockwiseOf(p) {
+  if (p.type !== "polyline") return p.clockwise !== false;
+  let area = 0;
+  p.points.forEach(([x, y], i) => {
+    const [x1, y1] = p.points[(i + 1) % p.points.length];
+    area += x * y1 - y * x1;
+  });
+  return area < 0;
+}
+
+// The instruction of a first visit, from the path and the loops the next trial runs.
+function instructionText(p, loops) {
+  const shape = p.type === "polyline" ? "path" : "circle";
+  const times = loops === 1 ? "once" : `${loops} times`;
+  const way = clockwiseOf(p) ? "clockwise" : "counter-clockwise";
+  return `Drag the yellow dot around the blue ${shape}, ${way}, ${times}.`;
+}
+
+// The path's bounding box on the page (CSS px, as getBoundingClientRect), for layout checks.
+function pathBox() {
+  if (!path || !view) return null;
+  const rect = canvas.getBoundingClientRect();
+  const css = rect.width / canvas.width; // CSS px per canvas px
+  const [cx, cy] = toScreen(view.center[0], view.center[1]).map((v) => v * css);
+  const half = scale() * css * view.size;
+  return { left: rect.left + cx - half, top: rect.top + cy - half, right: rect.left + cx + half,
+    bottom: rect.top + cy + half };
 }
 
 function dot(x, y, radius, fill, stroke) {
@@ -107,7 +145,8 @@ function draw() {
 
 function showState(s) {
   dom.mode.textContent = s.mode + (s.autopilot ? " (autopilot)" : "");
-  dom.trial.textContent = s.trial_id === null ? "-" : `${s.trial_id} ${s.trial_status}`;
+  dom.trial.textContent =
+    s.trial_id === null ? "no trial yet" : `trial ${s.trial_id} ${s.trial_status}`;
   dom.loops.textContent = String(s.loop_count);
   dom["loop-total"].textContent = String(s.trial_loops);
   dom.time.textContent = s.trial_time.toFixed(1);
@@ -115,6 +154,19 @@ function showState(s) {
   dom.updates.textContent = String(updates);
   canvas.dataset.x = s.x.join(",");
   canvas.dataset.handle = s.handle.join(",");
+  // protocol.js says whether a protocol runs on the session (body data-protocol "on" or
+  // "none"); until it knows, neither the instruction nor the step shows.
+  const idle = path !== null && s.trial_status !== "running"
+    && document.body.dataset.protocol === "none";
+  if (idle) dom["instruction-text"].textContent = instructionText(path, s.trial_loops);
+  if (dom.instruction.hidden === idle) dom.instruction.hidden = !idle;
+}
+
+// The connection's state in the corner; body data-link "live" lets the participant's page hide it
+// while all is well.
+function setStatus(text) {
+  dom.status.textContent = text;
+  document.body.dataset.link = text === "live" ? "live" : "other";
 }
 
 function onMessage(event) {
@@ -123,7 +175,7 @@ function onMessage(event) {
     path = message.path;
     view = frameOf(path);
     trail = message.trail.map((p) => [p[0], p[1]]);
-    dom.status.textContent = "live";
+    setStatus("live");
   } else if (message.type === "path") {
     path = message.path;
     view = frameOf(path);
@@ -138,13 +190,13 @@ function onMessage(event) {
     }
     showState(state);
   } else if (message.type === "error") {
-    dom.status.textContent = message.message;
+    setStatus(message.message);
   }
 }
 
 function connect() {
   if (!sessionId) {
-    dom.status.textContent = "no session: open /feedback?session=ID (the link in the 3-D view)";
+    setStatus("no session: open /feedback?session=ID (the link in the 3-D view)");
     return;
   }
   const scheme = location.protocol === "https:" ? "wss" : "ws";
@@ -154,7 +206,7 @@ function connect() {
   );
   socket.onmessage = onMessage;
   socket.onclose = (event) => {
-    dom.status.textContent = `disconnected (${event.reason || event.code})`;
+    setStatus(`disconnected (${event.reason || event.code})`);
   };
 }
 
@@ -188,7 +240,8 @@ for (const name of ["pointerup", "pointercancel"]) {
   });
 }
 
-window.addEventListener("resize", resize);
+// The canvas fills what the text under it leaves, which changes with the step shown.
+new ResizeObserver(resize).observe(canvas);
 resize();
 connect();
 requestAnimationFrame(draw);

@@ -4,17 +4,27 @@
 // labels and NASA-TLX raw per label) and "done". It polls the participant's view, which names
 // the modes only by their labels A, B, C; every question must be answered or explicitly
 // skipped before it is sent. Without a protocol on the session the panel stays hidden.
+//
+// It marks the page for the CSS and for feedback.js: body data-protocol "on" or "none" (once
+// known), class "participant" while a protocol runs (no ids, no counters in the corner: the
+// corner says "trial N of 6 - mode X" from this view), data-step the protocol's step, and class
+// "page" for the end questionnaire and the end, a page of its own without the canvas.
 "use strict";
 
 (() => {
   const POLL_MS = 250;
+  const PAGE_STEPS = ["final", "done", "aborted"];
+  const TRIAL_STEPS = ["ready", "running", "rating"];
   const query = new URLSearchParams(location.search);
   const session = query.get("session");
   const token = query.get("token");
   const base = `/api/sessions/${encodeURIComponent(session)}/protocol`;
+  const body = document.body;
   const panel = document.getElementById("protocol");
   const stepLine = document.getElementById("step");
+  const restLine = document.getElementById("rest");
   const question = document.getElementById("question");
+  const hudStep = document.getElementById("hud-step");
   const loopTotal = document.getElementById("loop-total");
   let shown = "";      // the step the question area was built for
   let tlxScales = null;
@@ -23,11 +33,11 @@
     return token ? `${path}?token=${encodeURIComponent(token)}` : path;
   }
 
-  async function call(path, body) {
+  async function call(path, payload) {
     const response = await fetch(url(path), {
-      method: body === undefined ? "GET" : "POST",
-      headers: body === undefined ? {} : { "Content-Type": "application/json" },
-      body: body === undefined ? undefined : JSON.stringify(body),
+      method: payload === undefined ? "GET" : "POST",
+      headers: payload === undefined ? {} : { "Content-Type": "application/json" },
+      body: payload === undefined ? undefined : JSON.stringify(payload),
     });
     const data = await response.json().catch(() => ({}));
     return { ok: response.ok, status: response.status, data };
@@ -43,14 +53,21 @@
     return node;
   }
 
+  // A refusal or what is missing: in the questionnaire's slot above its button, else at the end.
   function problem(message) {
+    const slot = question.querySelector("[data-problem]");
+    if (slot) {
+      slot.textContent = message;
+      slot.hidden = false;
+      return;
+    }
     const old = question.querySelector(".missing");
     if (old) old.remove();
     question.append(el("div", { class: "missing", role: "alert" }, message));
   }
 
-  async function send(path, body) {
-    const reply = await call(`${base}/${path}`, body);
+  async function send(path, payload) {
+    const reply = await call(`${base}/${path}`, payload);
     if (!reply.ok) problem(reply.data.detail || `refused (${reply.status})`);
     poll();
   }
@@ -81,67 +98,140 @@
   }
 
   function rankRow(label) {
-    const select = el("select", { "data-rank": label },
+    const name = `Rank of mode ${label}`;
+    const select = el("select", { "data-rank": label, id: `rank-${label}` },
       el("option", { value: "" }, "choose"),
       ...[1, 2, 3].map((r) => el("option", { value: String(r) }, String(r))),
       el("option", { value: "skip" }, "skip"));
-    return el("tr", {}, el("td", {}, `mode ${label}`), el("td", {}, select));
+    const row = el("div", { class: "rank-row", "data-name": name },
+      el("label", { for: `rank-${label}` }, name), select);
+    select.addEventListener("change", () => row.classList.remove("missing-item"));
+    return row;
   }
 
-  function tlxRow(label, scale) {
+  // One NASA-TLX item: unanswered until the participant clicks, drags or keys on its scale
+  // (a click at the middle too): no thumb is drawn before, so no position looks like an answer.
+  function tlxItem(label, scale) {
+    const key = `${label}.${scale.key}`;
+    const name = `${scale.title} (${label})`;
     const slider = el("input", {
-      type: "range", min: "0", max: "100", step: "5", "data-tlx": `${label}.${scale.key}`,
-      "aria-label": `${scale.title}, mode ${label}`,
+      type: "range", min: "0", max: "100", step: "5", value: "50", "data-tlx": key,
+      "aria-label": name, "aria-valuetext": "not answered",
     });
-    const value = el("span", { class: "small" }, "-");
-    slider.addEventListener("input", () => {
+    const value = el("span", { class: "tlx-value" }, "not answered");
+    const skip = el("input", { type: "checkbox", "data-skip": key });
+    const item = el("div", { class: "tlx-item", "data-item": key, "data-name": name },
+      el("div", { class: "tlx-head" },
+        el("span", { class: "tlx-title" }, name), value,
+        el("label", {}, skip, " skip")),
+      el("div", { class: "tlx-scale" },
+        el("span", { class: "small" }, scale.low), slider,
+        el("span", { class: "small" }, scale.high)));
+    function answered() {
+      item.dataset.answered = "1";
       slider.dataset.touched = "1";
       value.textContent = slider.value;
+      slider.setAttribute("aria-valuetext", slider.value);
+      item.classList.remove("missing-item");
+    }
+    for (const event of ["pointerdown", "input", "change"]) slider.addEventListener(event, answered);
+    slider.addEventListener("keydown", (event) => {
+      if (/^(Arrow|Page|Home|End)/.test(event.key)) answered();
     });
-    const skip = el("input", { type: "checkbox", "data-skip": `${label}.${scale.key}` });
-    return el("tr", {},
-      el("td", {}, `${scale.title} (${label})`),
-      el("td", { class: "small" }, scale.low), el("td", {}, slider),
-      el("td", { class: "small" }, scale.high), el("td", {}, value),
-      el("td", {}, el("label", {}, skip, " skip")));
+    skip.addEventListener("change", () => {
+      slider.disabled = skip.checked;
+      item.classList.remove("missing-item");
+      if (skip.checked) value.textContent = "skipped";
+      else value.textContent = item.dataset.answered ? slider.value : "not answered";
+    });
+    return item;
   }
 
   function finalQuestions(view) {
-    const ranking = el("table", {}, ...view.labels.map(rankRow));
-    const tlx = el("table", {});
-    for (const label of view.labels) for (const scale of tlxScales) tlx.append(tlxRow(label, scale));
-    const submit = el("button", { class: "primary", id: "submit-final", onclick: () => {
+    const ranking = el("section", { class: "block", id: "ranking" },
+      el("h3", {}, "Ranking"),
+      el("p", {}, "Rank the modes by comfort: 1 = the most comfortable."),
+      ...view.labels.map(rankRow));
+    const modes = view.labels.map((label) => el("section", { class: "block", "data-mode": label },
+      el("h3", {}, `Mode ${label}`),
+      el("p", { class: "small" },
+        `How was the task with mode ${label}? Click or drag on each scale (NASA-TLX, 0 to 100), `
+        + "or tick skip."),
+      ...tlxScales.map((scale) => tlxItem(label, scale))));
+    const slot = el("div", { class: "missing", role: "alert", "data-problem": "" });
+    slot.hidden = true;
+    // The answers as sent, and the rows neither answered nor skipped.
+    function collect() {
       const missing = [];
       const ranks = {};
       for (const select of question.querySelectorAll("[data-rank]")) {
-        if (select.value === "") missing.push(`rank of ${select.dataset.rank}`);
+        if (select.value === "") missing.push(select.closest(".rank-row"));
         ranks[select.dataset.rank] = select.value === "skip" ? null : Number(select.value);
       }
       const answers = {};
       for (const slider of question.querySelectorAll("[data-tlx]")) {
         const [label, key] = slider.dataset.tlx.split(".");
         const skipped = question.querySelector(`[data-skip="${slider.dataset.tlx}"]`).checked;
-        if (!skipped && !slider.dataset.touched) missing.push(`${key} of ${label}`);
+        if (!skipped && !slider.dataset.touched) missing.push(slider.closest(".tlx-item"));
         answers[label] = answers[label] || {};
         answers[label][key] = skipped ? null : Number(slider.value);
       }
-      if (missing.length) problem(`answer or skip: ${missing.join(", ")}`);
-      else send("final", { ranking: ranks, tlx: answers });
+      return { missing, ranks, answers };
+    }
+    // Outline the missing rows and name them, as their rows are named, above the button.
+    function showMissing(missing) {
+      for (const row of question.querySelectorAll(".missing-item")) {
+        row.classList.remove("missing-item");
+      }
+      for (const row of missing) row.classList.add("missing-item");
+      if (!missing.length) {
+        slot.hidden = true;
+        return;
+      }
+      const what = missing.length === 1 ? "this item" : `these ${missing.length} items`;
+      problem(`Answer or skip ${what}: ${missing.map((row) => row.dataset.name).join(", ")}`);
+    }
+    const submit = el("button", { class: "primary", id: "submit-final", onclick: () => {
+      const { missing, ranks, answers } = collect();
+      showMissing(missing);
+      if (!missing.length) send("final", { ranking: ranks, tlx: answers });
     } }, "Send my answers");
-    return el("div", {},
-      el("p", {}, "Rank the modes by comfort: 1 = the most comfortable."), ranking,
-      el("p", {}, "For each mode, how was the task? (NASA-TLX)"), tlx, submit);
+    const form = el("div", {}, ranking, ...modes, slot, submit);
+    // Once shown, the list follows the answers (an answered row leaves it).
+    for (const event of ["input", "change", "pointerdown", "keydown"]) {
+      form.addEventListener(event, () => {
+        if (!slot.hidden) showMissing(collect().missing);
+      });
+    }
+    return form;
+  }
+
+  function setProtocol(on) {
+    body.dataset.protocol = on ? "on" : "none";
+    body.classList.toggle("participant", on);
+    if (on) return;
+    panel.hidden = true;
+    hudStep.hidden = true;
+    body.classList.remove("page");
+    delete body.dataset.step;
   }
 
   function render(view) {
+    setProtocol(true);
     panel.hidden = false;
+    body.dataset.step = view.step;
+    body.classList.toggle("page", PAGE_STEPS.includes(view.step));
     loopTotal.textContent = String(view.loops);
-    const resting = view.step === "rest" ? ` - rest ${Math.ceil(view.rest_left)} s` : "";
-    stepLine.textContent = view.text + (view.paused ? " - paused" : resting);
+    hudStep.hidden = !TRIAL_STEPS.includes(view.step);
+    hudStep.textContent = `trial ${view.position} of ${view.of} \u00b7 mode ${view.label}`;
+    stepLine.textContent = view.text;
+    restLine.hidden = !(view.step === "rest" || view.paused);
+    restLine.textContent = view.paused
+      ? "paused by the experimenter"
+      : `rest: ${Math.ceil(view.rest_left)} s`;
     const key = `${view.step}:${view.position}:${view.paused}`;
     if (key === shown) return;
     shown = key;
-    panel.classList.toggle("full", view.step === "final");
     question.replaceChildren();
     if (view.paused && view.question === null) {
       question.append(el("div", {}, "Please wait: the experimenter has paused the study."));
@@ -153,11 +243,14 @@
   async function poll() {
     const reply = await call(`${base}/participant`).catch(() => null);
     if (reply && reply.ok) render(reply.data);
-    else if (reply && reply.status === 404) panel.hidden = true;
+    else if (reply && reply.status === 404) setProtocol(false);
   }
 
   async function begin() {
-    if (!session) return;
+    if (!session) {
+      setProtocol(false);
+      return;
+    }
     const scales = await call("/api/protocol/tlx").catch(() => null);
     tlxScales = scales && scales.ok ? scales.data : [];
     poll();
