@@ -115,10 +115,20 @@ def write_rows(rows: np.ndarray, stream: TextIO) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", type=FilePath, metavar="IN.csv", help="t,x,y,z,fx,fy,fz")
-    parser.add_argument("--mode", choices=MODES, default="shared", help="default: shared")
-    parser.add_argument("--params", type=FilePath, metavar="FILE.json", help="law parameters")
-    parser.add_argument("--out", type=FilePath, metavar="OUT.csv", help="default: stdout")
+    parser.add_argument(
+        "input", type=FilePath, metavar="IN.csv", help="the trace: a CSV of t,x,y,z,fx,fy,fz"
+    )
+    parser.add_argument(
+        "--mode", choices=MODES, default="shared", help="the law's mode (default: shared)"
+    )
+    parser.add_argument(
+        "--params", type=FilePath, metavar="FILE.json",
+        help="LawParams fields and a \"path\" (default: the paper's parameters, dt from the "
+        "trace, the study's circle through the first sample)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--out", type=FilePath, metavar="OUT.csv", help="where the rows go (default: stdout)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -138,9 +148,13 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.out is None:
         write_rows(rows, sys.stdout)
-    else:
+        return 0
+    try:
         with args.out.open("w", newline="") as stream:
             write_rows(rows, stream)
+    except OSError as error:
+        print(f"pbsc replay: --out {args.out}: cannot write: {error.strerror}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -36,12 +36,9 @@ import pylibfranka as pf
 from controller.errors import PbscError
 from controller.params import DT
 from robot.interface import limit_rate
-from robot.params import FrankaParams, InterfaceParams, ReflexParams
+from robot.params import COMMAND_PORT, FrankaParams, InterfaceParams, ReflexParams
 from robot.safety import Reflex
 from robot.seam import RobotState
-
-COMMAND_PORT = 1337
-"""libfranka's TCP command port on the arm (fixed by the protocol)."""
 
 LIBFRANKA_ERRORS = (
     pf.ControlException,
@@ -51,6 +48,12 @@ LIBFRANKA_ERRORS = (
     pf.RealtimeException,
 )
 """What pylibfranka raises when the arm refuses or aborts, or the link fails."""
+
+REALTIME_ADVICE = (
+    " Run a real-time (PREEMPT_RT) kernel, or, on a machine without one (franky-sim,"
+    ' development), set "enforce_realtime": false in a --franka-params file (docs/franka.md)'
+)
+"""Appended to libfranka's refusal of a kernel without real-time capabilities (kEnforce)."""
 
 _REST = 1e-6
 """Commanded speed and acceleration norms (m/s or rad/s, and per s) below which a ramp to zero
@@ -141,7 +144,10 @@ class FrankaRobot:
             robot.set_load(params.load_mass, list(params.load_com), inertia)
             state = robot.read_once()
         except LIBFRANKA_ERRORS as error:
-            raise FrankaConnectionError(f"the FR3 at {address}: {first_line(error)}") from None
+            why = first_line(error)
+            if isinstance(error, pf.RealtimeException):
+                why += REALTIME_ADVICE
+            raise FrankaConnectionError(f"the FR3 at {address}: {why}") from None
         self._robot: pf.Robot | None = robot
         self._control: pf.ActiveControlBase | None = None
         """The running motion, None between motions."""

@@ -11,6 +11,9 @@ from typing import Any
 
 from controller.params import RangedParams, ranged
 
+COMMAND_PORT = 1337
+"""libfranka's TCP command port on the arm (fixed by the protocol)."""
+
 LIMIT_EPS = 1e-3
 """libfranka's `kLimitEps`: its Cartesian limits are the FR3's less this margin."""
 

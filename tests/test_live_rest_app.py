@@ -20,8 +20,9 @@ import httpx
 import numpy as np
 import pytest
 import websockets
-from conftest import poll_json, wait_until
+from conftest import poll_json, serving, wait_until
 
+from app.live.rest.app import WEB_ASSETS as ASSETS
 from app.live.snapshot import SNAPSHOT_FIELDS
 from app.recording.recorder import finite_or_none
 from app.tools.harness import DemoOptions
@@ -183,6 +184,38 @@ def test_unknown_ids_are_404(http, method, path):
 def test_bad_trial_id_is_422(http, path):
     response = http.get(path)
     assert response.status_code == 422 and "trial_id" in response.json()["detail"]
+
+
+def test_the_servers_own_address_leads_to_the_feedback_page(app_in_thread):
+    """A lab visitor opens http://127.0.0.1:8000/: the feedback page, its query kept (without
+    a session the page says where to get one); the API's documentation stays at /docs."""
+    page = (ASSETS / "feedback.html").read_text()
+    with httpx.Client(base_url=app_in_thread.base, timeout=10) as client:
+        moved = client.get("/")
+        assert moved.status_code == 307 and moved.headers["location"] == "/feedback"
+        assert client.get("/?session=s1").headers["location"] == "/feedback?session=s1"
+        shown = client.get("/", follow_redirects=True)
+        assert shown.status_code == 200 and shown.text == page
+        assert str(shown.url) == f"{app_in_thread.base}/feedback"
+        assert "/openapi.json" in client.get("/docs").text
+
+
+def test_the_servers_own_address_keeps_the_token_on_the_way_to_the_feedback_page(tmp_path):
+    from app.live.manager import SessionManager
+    from app.live.rest.app import create_app
+    from app.recording.recorder import Recorder
+
+    recorder = Recorder(tmp_path / "pbsc.sqlite3")
+    manager = SessionManager(1, recorder)
+    try:
+        with serving(create_app(manager, recorder, token="T0ken")) as base:
+            with httpx.Client(base_url=base, timeout=10) as client:
+                shown = client.get("/", params={"token": "T0ken"}, follow_redirects=True)
+                assert shown.status_code == 200 and "<canvas" in shown.text
+                assert client.get("/", follow_redirects=True).status_code == 401
+    finally:
+        manager.close_all()
+        recorder.close()
 
 
 def test_openapi_documents_the_api(http):

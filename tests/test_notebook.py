@@ -1,5 +1,6 @@
 """examples/analyse_trials.ipynb runs on a fresh `pbsc export` and draws its figure, so the
-example cannot rot.
+example cannot rot; what it says to install (pyproject.toml's `notebook` extra) brings what it
+imports and what runs it.
 
 The database is recorded through the Recorder (its writer computes each trial's metrics, as for a
 trial in the browser): two volunteers trace the study's circle for its 4 loops in each hand and
@@ -10,7 +11,12 @@ that folder with the python3 kernel.
 
 from __future__ import annotations
 
+import ast
+import importlib.metadata
 import os
+import re
+import sys
+import tomllib
 from pathlib import Path
 
 import nbformat
@@ -23,10 +29,6 @@ from app.loop.trial import HANDS
 from app.recording.recorder import Recorder
 from controller import Circle
 from controller.params import MODES
-
-pytestmark = pytest.mark.slow
-
-nbclient = pytest.importorskip("nbclient", reason="nbclient is not installed (the test extra)")
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK = ROOT / "examples" / "analyse_trials.ipynb"
@@ -57,6 +59,37 @@ def traced_rows(loops: float, wobble: float, seed: int) -> np.ndarray:
     return rows
 
 
+def _names(requirements: list[str]) -> set[str]:
+    """The distributions `requirements` (PEP 508 strings) name, normalised (PEP 503)."""
+    names = (re.match(r"[A-Za-z0-9._-]+", r)[0] for r in requirements)
+    return {re.sub(r"[-_.]+", "-", name).lower() for name in names}
+
+
+def test_the_notebook_extra_brings_what_the_notebook_imports_and_what_runs_it():
+    """`pip install -e ".[notebook]"`, as its first cell says: every package its cells import
+    (and pyarrow, which pandas' read_parquet needs) is a dependency of pbsc or of the extra, and
+    the extra has `jupyter execute` (nbclient), its python3 kernel (ipykernel) and JupyterLab."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    extra = _names(project["optional-dependencies"]["notebook"])
+    available = _names(project["dependencies"]) | extra
+    notebook = nbformat.read(NOTEBOOK, as_version=4)
+    assert 'pip install -e ".[notebook]"' in notebook.cells[0].source
+    imported = {"pyarrow"}
+    for cell in notebook.cells:
+        if cell.cell_type == "code":
+            for node in ast.walk(ast.parse(cell.source)):
+                if isinstance(node, ast.Import):
+                    imported |= {alias.name.partition(".")[0] for alias in node.names}
+                elif isinstance(node, ast.ImportFrom) and node.module:
+                    imported.add(node.module.partition(".")[0])
+    third_party = imported - set(sys.stdlib_module_names) - {"app", "controller", "robot"}
+    assert {"pandas", "matplotlib", "numpy"} <= third_party
+    distributions = importlib.metadata.packages_distributions()
+    for module in third_party:
+        assert _names(distributions.get(module, [module])) & available, module
+    assert {"nbclient", "ipykernel", "jupyterlab"} <= extra
+
+
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory) -> Path:
     """The folder `pbsc export` wrote from a database of 19 recorded trials: two volunteers'
@@ -80,7 +113,9 @@ def exported(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_the_notebook_redraws_fig8_from_an_export(exported, monkeypatch) -> None:
+    nbclient = pytest.importorskip("nbclient", reason="nbclient is not installed (the test extra)")
     monkeypatch.setenv("PBSC_EXPORT", str(exported))
     # The kernel imports this checkout's app and controller, not an installed copy.
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))

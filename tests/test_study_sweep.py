@@ -9,8 +9,11 @@ import io
 import json
 import os
 import pathlib
+import re
+import shutil
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
 import time
@@ -21,7 +24,9 @@ from conftest import wait_until
 
 from app.study import sweep
 from app.study.grid import load_grid
-from app.study.statistics import PAPER_TABLE1, trials_frame
+from app.study.statistics import PAPER_TABLE1, hypothesis_tests, trials_frame
+from app.study.sweep_report import MEAN_METRICS, OTHERS
+from app.study.sweep_store import column_name
 from controller.params import MODES
 
 pytestmark = pytest.mark.slow  # every test here runs a sweep, or its command
@@ -66,8 +71,8 @@ def test_two_values_of_rho_min_on_two_volunteers_write_two_cells_of_twelve_trial
     assert "2 cells: 24 trials run" in printed and "0 already done" in printed
     trials = pd.read_parquet(out / "trials.parquet")
     assert trials.groupby("cell").size().to_dict() == {0: 12, 1: 12}
-    assert set(trials["law.rho_min"]) == {0.01, 0.03}
-    assert list(trials.columns[:3]) == ["cell", "law.rho_min", "trial"]
+    assert set(trials["law_rho_min"]) == {0.01, 0.03}
+    assert list(trials.columns[:3]) == ["cell", "law_rho_min", "trial"]
     csv_columns = set(trials_frame([]).columns) | {"volunteer", "hand", "mode", "eta_exec", "rmspe"}
     assert csv_columns <= set(trials.columns)
     assert trials["complete"].all()
@@ -75,7 +80,7 @@ def test_two_values_of_rho_min_on_two_volunteers_write_two_cells_of_twelve_trial
     assert list(cells["cell"]) == [0, 1] and list(cells["trials"]) == [12, 12]
     for key in PAPER_TABLE1:
         for what in ("statistic", "p", "effect"):
-            column = cells[f"{key}.{what}"]
+            column = cells[column_name(key, what)]
             # H3' tests the upper tercile of 2 volunteers: nobody, so no statistic
             assert column.notna().all() or key == "H3'", (key, what)
     report = (out / "report.md").read_text()
@@ -83,6 +88,68 @@ def test_two_values_of_rho_min_on_two_volunteers_write_two_cells_of_twelve_trial
     assert "sweep_H2.png" in report and (out / "sweep_H2.png").stat().st_size > 0
     assert "<img src='sweep_H1.png'>" in (out / "report.html").read_text()
     assert not (out / "parts").exists()
+
+
+def test_every_column_is_a_name_pandas_and_sql_take_without_quotes(serial):
+    out = serial[0]
+    trials = pd.read_parquet(out / "trials.parquet")
+    cells = pd.read_parquet(out / "cells.parquet")
+    for frame in (trials, cells):
+        odd = [c for c in frame.columns if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", c)]
+        assert not odd
+    assert {"mean_rmspe_shared", "H3p_p", "H1_effect", "beats_standalone_margin"} <= set(cells)
+    assert len(trials.query("law_rho_min == 0.01 and mode == 'shared'")) == 4
+    with sqlite3.connect(":memory:") as db:
+        trials.drop(columns=["loop_times"]).to_sql("trials", db, index=False)
+        cells.to_sql("cells", db, index=False)
+        query = "SELECT law_rho_min, count(*) FROM trials WHERE complete GROUP BY law_rho_min"
+        assert db.execute(query).fetchall() == [(0.01, 12), (0.03, 12)]
+        rows = db.execute("SELECT cell, H1_p, beats_standalone FROM cells ORDER BY cell")
+        assert [row[0] for row in rows] == [0, 1]
+
+
+def _dotted(summary: dict, frame: pd.DataFrame) -> dict:
+    """`summary` (a cell's row) with the names an earlier pbsc gave it: law.NAME, person.TRAIT,
+    mean.METRIC.MODE, KEY.statistic (H3'.p, SA-SC eta_exec.p), beats.MODE.margin."""
+    old = ["cell", "law.rho_min", "trials", "complete"]
+    old += [f"mean.{metric}.{mode}" for metric in MEAN_METRICS for mode in MODES]
+    old += [f"{key}.{what}" for key in hypothesis_tests(frame)
+            for what in ("statistic", "p", "effect", "direction_ok")]  # fmt: skip
+    old += [f"beats.{o}{what}" for o in OTHERS for what in (".margin", ".p", "")]
+    names = {column_name(name): name for name in old}
+    assert len(names) == len(old) and set(names) == set(summary), "the old names map one to one"
+    return {names[name]: value for name, value in summary.items()}
+
+
+def test_a_sweep_folder_with_the_old_dotted_names_reads_resumes_and_is_rewritten(serial, tmp_path):
+    """An earlier pbsc wrote law.rho_min, mean.rmspe.shared, H3'.p: its finished cell 0, and
+    cell 1 cut before its summary (parts only), read with the names of now; the rerun runs
+    nothing and writes trials.parquet and cells.parquet with them."""
+    expected, grid, _ = serial
+    out = tmp_path / "old"
+    shutil.copytree(expected, out)
+    for name in ("trials.parquet", "cells.parquet"):
+        (out / name).unlink()
+    cell0 = pd.read_parquet(out / "cells" / "00000.parquet")
+    summary = json.loads((out / "cells" / "00000.json").read_text())
+    old = _dotted(summary, cell0)
+    assert "law.rho_min" in old and "H3'.p" in old and "mean.rmspe.shared" in old
+    (out / "cells" / "00000.json").write_text(json.dumps(old))
+    cell0.rename(columns={"law_rho_min": "law.rho_min"}).to_parquet(out / "cells" / "00000.parquet")
+    cell1 = pd.read_parquet(out / "cells" / "00001.parquet")
+    for name in ("00001.parquet", "00001.json"):
+        (out / "cells" / name).unlink()
+    (out / "parts" / "00001").mkdir(parents=True)
+    for _, row in cell1.iterrows():
+        part = row.to_frame().T.astype(cell1.dtypes.to_dict())
+        part.rename(columns={"law_rho_min": "law.rho_min"}).to_parquet(
+            out / "parts" / "00001" / f"{row['trial']:05d}.parquet", index=False
+        )
+    code, printed = run_cli(grid, "--out", str(out), "--loops", "2")
+    assert code == 0 and "0 trials run" in printed and "24 already done" in printed
+    pd.testing.assert_frame_equal(sorted_trials(expected), sorted_trials(out))
+    written = pd.read_parquet(out / "cells.parquet")
+    pd.testing.assert_frame_equal(written, pd.read_parquet(expected / "cells.parquet"))
 
 
 def test_every_cell_sees_the_same_trials_and_only_the_law_differs(serial):
@@ -158,6 +225,13 @@ def _closed_port() -> int:
         ({"volunteers": 0}, (), "volunteers = 0 is out of range [1, 1000]"),
         ({"params": {"rho_min": [0.01]}}, ("--dask", "tcp://127.0.0.1:{port}"),
          "no scheduler answered within 10 s"),
+        ({}, ("--dask", ""), "--dask is empty"),
+        ({}, ("--dask", "tcp://127.0.0.1"), "is not a scheduler address"),
+        ({}, ("--dask", "http://127.0.0.1:8786"), "unknown scheme 'http'"),
+        ({}, ("--dask", "tcp://127.0.0.1:70000"), "port 70000 is out of range [1, 65535]"),
+        ({}, ("--dask", "tcp://:8786"), "names no host"),
+        ({}, ("--jobs", "0"), "--jobs = 0 is out of range [1, 256]"),
+        ({}, ("--loops", "1"), "--loops = 1 is out of range [2, 100]"),
     ],
 )  # fmt: skip
 def test_bad_input_prints_one_line_and_exits_2_before_any_trial(tmp_path, capsys, grid, extra,

@@ -104,7 +104,7 @@ def test_a_dask_address_that_does_not_answer_exits_2_at_once(tmp_path, capsys):
     assert run_cli("--volunteers", "1", "--dask", f"tcp://127.0.0.1:{port}",
                    "--out", str(tmp_path / "o")) == 2  # fmt: skip
     (line,) = capsys.readouterr().err.strip().splitlines()
-    assert line.startswith("pbsc study: dask = ") and "no scheduler answered" in line
+    assert line.startswith("pbsc study: --dask ") and "no scheduler answered" in line
     assert not (tmp_path / "o").exists()
 
 

@@ -110,6 +110,14 @@ def test_bad_arguments_exit_2(capsys):
     assert "--viser-tabs = 3 is out of range [0, 2]" in capsys.readouterr().err
     assert main(["soak", "--loop-cpus", "0-"]) == 2
     assert "pbsc soak: --loop-cpus '0-' is not a CPU list" in capsys.readouterr().err
+    # refused here, not as the server's exit status once it started (or a traceback)
+    assert main(["soak", "--sessions", "2", "--loop-processes", "3"]) == 2
+    assert capsys.readouterr().err == (
+        "pbsc soak: --loop-processes = 3 is out of range [1, 2] (the sessions)\n"
+    )
+    assert main(["soak", "--model", "/no/such/model.xml"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("pbsc soak: --model /no/such/model.xml: ") and len(err.splitlines()) == 1
 
 
 def test_a_server_that_cannot_start_is_reported_with_the_end_of_its_log(tmp_path):

@@ -19,10 +19,12 @@ every recorded sample is written before exit.
 from __future__ import annotations
 
 import argparse
+import errno
 import ipaddress
 import os
 import secrets
 import signal
+import socket
 import sys
 import threading
 from pathlib import Path
@@ -41,6 +43,10 @@ from robot.model import ModelError
 from robot.robot import Robot
 
 DB_NAME = "pbsc.sqlite3"
+VISER_PORT = 8080
+"""--viser-port's default (its option's default is None, to tell it from one given)."""
+MAX_SESSIONS = 4
+"""--max-sessions's default with the simulated FR3 (with a robot: 1, the one arm)."""
 
 
 SHARED_OPTIONS: dict[str, dict[str, Any]] = {
@@ -69,34 +75,46 @@ def add_shared_option(parser: argparse.ArgumentParser, flag: str, **changes: Any
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--host", default="127.0.0.1", help="address both servers bind to")
-    parser.add_argument("--viser-port", type=int, default=8080, help="port of the 3-D view")
-    parser.add_argument("--api-port", type=int, default=8000, help="port of REST and feedback")
+    parser.add_argument(
+        "--host", default="127.0.0.1",
+        help="address both servers bind to; off loopback a token is required",
+    )  # fmt: skip
+    parser.add_argument(
+        "--viser-port", type=int, metavar="VISER_PORT",
+        help="port of the 3-D view, 1-65535; one in use is refused (default: 8080)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--api-port", type=int, default=8000,
+        help="port of REST and the feedback page, 1-65535; one in use is refused",
+    )  # fmt: skip
     parser.add_argument(
         "--data", type=Path, default=Path("data"), help=f"folder of the database {DB_NAME}"
     )
     add_shared_option(parser, "--model")
     parser.add_argument(
-        "--max-sessions", type=int, default=4, help="session cap (browser tabs + headless)"
-    )
+        "--max-sessions", type=int, metavar="N",
+        help="session cap (tabs + headless), 1-64 (default 4; 1, the only one, with a robot)",
+    )  # fmt: skip
     add_shared_option(parser, "--loop-processes")
     add_shared_option(parser, "--loop-cpus")
     parser.add_argument(
-        "--robot", choices=("sim", "franka"), default="sim",
-        help="sim: a simulated FR3 per session (default); franka: one real FR3 (docs/franka.md)",
+        "--robot", choices=("sim", "franka", "franky-sim"), default="sim",
+        help="sim: a simulated FR3 per session (default); franka: one real FR3; franky-sim: one "
+        "FR3 of franky-sim, started fresh here and stopped with the demo (docs/franka.md)",
     )  # fmt: skip
     parser.add_argument("--robot-ip", metavar="IP", help="the FR3's FCI address (--robot franka)")
     parser.add_argument(
         "--franka-params", type=Path, metavar="FILE",
-        help="JSON of robot.params.FrankaParams fields (--robot franka), e.g. for franky-sim",
+        help="JSON of robot.params.FrankaParams fields (--robot franka; with --robot franky-sim, "
+        "over the settings it needs)",
     )  # fmt: skip
     parser.add_argument(
         "--no-viewer", action="store_true", help="no Viser server: REST and feedback page only"
     )
     parser.add_argument(
         "--token",
-        help="access token of REST, the WebSocket and the feedback page (required whenever "
-        "given; off loopback one is generated if not given)",
+        help="access token of REST, the WebSocket and the feedback page, required whenever "
+        "given (default: none on loopback; off it one is generated and printed)",
     )
 
 
@@ -154,6 +172,24 @@ def _refuse(message: str) -> int:
     return 2
 
 
+def port_taken(host: str, port: int, flag: str) -> str | None:
+    """Why a server cannot listen on `host`:`port` (None: it can), found by binding a socket
+    there as uvicorn and Viser do (SO_REUSEADDR: a port of a closed connection in TIME_WAIT is
+    free to them), and closing it again: a port in use names `flag`, which moves it."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            probe.bind((host, port))
+    except OSError as error:
+        if error.errno == errno.EADDRINUSE:
+            return f"port {port} is in use ({flag} moves it)"
+        if error.errno == errno.EACCES:
+            return f"port {port}: not allowed to listen on it ({flag} moves it)"
+        return f"--host {host}: cannot listen there ({error.strerror or error})"
+    return None
+
+
 def _bound_url(server: uvicorn.Server, host: str) -> str:
     """The URL of the address uvicorn's first socket actually bound (host as given)."""
     port = server.servers[0].sockets[0].getsockname()[1]
@@ -163,29 +199,67 @@ def _bound_url(server: uvicorn.Server, host: str) -> str:
 def run(args: argparse.Namespace) -> int:
     for name in ("viser_port", "api_port"):
         port = getattr(args, name)
-        if not 1 <= port <= 65535:
+        if port is not None and not 1 <= port <= 65535:
             return _refuse(f"--{name.replace('_', '-')} = {port} is out of range [1, 65535]")
+    if args.no_viewer and args.viser_port is not None:
+        return _refuse("--viser-port is the 3-D view's port: --no-viewer has none")
+    if args.viser_port is None:
+        args.viser_port = VISER_PORT
+    if args.robot == "sim":
+        for flag, value in (("--robot-ip", args.robot_ip), ("--franka-params", args.franka_params)):
+            if value is not None:
+                return _refuse(f"{flag} is for --robot franka or franky-sim, not the simulated FR3")
+        args.max_sessions = MAX_SESSIONS if args.max_sessions is None else args.max_sessions
+    elif args.max_sessions not in (None, 1):
+        return _refuse(f"--max-sessions = {args.max_sessions}: --robot {args.robot} is one arm")
+    else:
+        args.max_sessions = 1
     if not 1 <= args.max_sessions <= 64:
         return _refuse(f"--max-sessions = {args.max_sessions} is out of range [1, 64]")
     if args.token is not None and not args.token.strip():
         return _refuse("--token is empty")
+    if args.data.exists() and not args.data.is_dir():  # else the demo runs, not recording
+        return _refuse(f"--data {args.data} is not a folder")
     try:
         Robot(model=args.model)  # checked once here, not when the first tab connects
     except ModelError as error:
         return _refuse(f"--model {args.model}: {error}")
+    ports = [("--api-port", args.api_port)]
+    if not args.no_viewer:
+        if args.viser_port == args.api_port:
+            return _refuse(f"--viser-port and --api-port are both {args.api_port}: give two ports")
+        ports.append(("--viser-port", args.viser_port))
+    for flag, port in ports:  # checked before anything starts: a busy port is no traceback
+        taken = port_taken(args.host, port, flag)
+        if taken is not None:
+            return _refuse(taken)
     robot_ip = None
     if args.robot == "franka":
         if not args.robot_ip:
             return _refuse("--robot franka needs --robot-ip IP (the arm's FCI address)")
+        from robot.frankysim import INSTALL, installed
+
+        if not installed("pylibfranka"):
+            return _refuse(f"--robot franka: pylibfranka is not installed: {INSTALL}")
         robot_ip = args.robot_ip
-        args.max_sessions = 1
+    elif args.robot == "franky-sim":
+        from robot.frankysim import FrankySim, FrankySimError  # only this robot needs it
+
+        if args.robot_ip:
+            return _refuse("--robot-ip is for --robot franka (franky-sim is started here)")
+        try:
+            sim = FrankySim.start(args.franka_params)  # stopped at exit, or if this dies
+        except FrankySimError as error:
+            return _refuse(f"--robot franky-sim: {error}")
+        print(sim.summary, flush=True)
+        robot_ip, args.franka_params = sim.host, sim.params_file
     processes = args.loop_processes
     if processes is None:
         processes = args.max_sessions
     elif not 1 <= processes <= args.max_sessions:
         return _refuse(
             f"--loop-processes = {processes} is out of range [1, {args.max_sessions}] "
-            "(the session cap; 1 with --robot franka)"
+            "(the session cap; 1 with a robot)"
         )
     loop_cpus = None
     if args.loop_cpus is not None:
@@ -236,8 +310,8 @@ def run(args: argparse.Namespace) -> int:
         api_thread.join(timeout=0.05)
     status = 0
     if not server.started:
-        print(f"pbsc demo: cannot serve on {args.host}:{args.api_port} (port in use?)",
-              file=sys.stderr)  # fmt: skip
+        print(f"pbsc demo: cannot serve on {args.host}:{args.api_port} (taken since it was "
+              "checked? --api-port moves it)", file=sys.stderr)  # fmt: skip
         status = 1
     else:
         if viewer is not None:

@@ -1,6 +1,7 @@
 """The paper's user study (Sec. 3) with simulated volunteers, headless, and its report.
 
-    pbsc study [--population FILE | --volunteers N] [--seed S] [--jobs N] [--dask ADDRESS] --out DIR
+    pbsc study [--population FILE | --volunteers N [--draw NAME]] [--seed S]
+               [--jobs N | --dask ADDRESS] [--loops L] [--time-cap S] [--protocol latin] --out DIR
     pbsc study --db FILE [--select protocol|all|ID,ID...] --out DIR
 
 Each volunteer traces the study's circle with each hand (dominant, non-dominant) in each mode
@@ -15,7 +16,8 @@ its result is the same however the trials are run (serially, `--jobs N` joblib p
 With `--db`, the same report is made from the trials the live app recorded in its SQLite file,
 grouped by volunteer id, hand and mode (metrics recomputed from the samples): the participants'
 protocol trials if it has any, else every trial, or what `--select` names; the report says what
-it left out.
+it left out. An option that would be ignored is refused (exit 2): a simulation's options with
+`--db`, `--select` without it, `--draw` with `--population`.
 See docs/study.md.
 """
 
@@ -27,7 +29,7 @@ import pathlib
 import sys
 import time
 
-from app.study.engine import Engine, EngineError, collect
+from app.study.engine import Engine, EngineError, add_engine_options, collect
 from app.study.grid import Grid, cell_specs
 from app.study.population import POPULATIONS, PopulationError, draw_population, load_population
 from app.study.trials import check_run_options
@@ -36,39 +38,80 @@ from controller.params import ParameterError
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     source = parser.add_mutually_exclusive_group()
-    source.add_argument("--population", metavar="FILE", help="population JSON (docs/study.md)")
     source.add_argument(
-        "--volunteers", type=int, default=10, metavar="N",
+        "--population", metavar="FILE",
+        help="population JSON (docs/study.md) (default: drawn, --volunteers and --draw)",
+    )  # fmt: skip
+    source.add_argument(
+        "--volunteers", type=int, metavar="N",
         help="draw N volunteers from the --draw population (default 10)",
     )  # fmt: skip
     parser.add_argument(
-        "--draw", default="paper", choices=sorted(POPULATIONS), metavar="NAME",
+        "--draw", choices=sorted(POPULATIONS), metavar="NAME",
         help="population to draw from: " + ", ".join(sorted(POPULATIONS)) + " (default paper)",
     )  # fmt: skip
     source.add_argument(
-        "--db", metavar="FILE", help="report on trials recorded by the live app (SQLite)"
-    )
+        "--db", metavar="FILE",
+        help="report on trials recorded by the live app (SQLite) instead of simulating "
+        "(default: simulate)",
+    )  # fmt: skip
     parser.add_argument(
         "--select", metavar="WHAT",
-        help="with --db: protocol (the participants' protocol trials, the default if there are "
-        "any), all (every trial), or volunteer ids separated by commas",
+        help="with --db: protocol (the participants' protocol trials), all (every trial), or "
+        "volunteer ids separated by commas (default: protocol if there are any, else all)",
     )  # fmt: skip
-    parser.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
-    parser.add_argument("--jobs", type=int, default=1, metavar="N", help="parallel processes")
-    parser.add_argument("--dask", metavar="ADDRESS", help="Dask scheduler to send trials to")
     parser.add_argument(
-        "--loops", type=int, default=4, help="loops per trial, the first discarded (default 4)"
-    )
+        "--seed", type=int, metavar="S",
+        help="study seed: of the draw and of every trial, an integer >= 0 (default 0)",
+    )  # fmt: skip
+    add_engine_options(parser, None)
     parser.add_argument(
-        "--time-cap", type=float, default=60.0, metavar="S",
-        help="simulated seconds after which a trial stops incomplete (default 60)",
+        "--loops", type=int, metavar="L",
+        help="loops per trial, the first discarded, 2-100 (default 4)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--time-cap", type=float, metavar="S",
+        help="simulated seconds after which a trial stops incomplete, 1-3600 (default 60)",
     )  # fmt: skip
     parser.add_argument(
         "--protocol", choices=("latin",), metavar="ORDER",
         help="latin: run each volunteer's trials in the live protocol's order (balanced Latin "
-        "square, hands blocked) with its A/B/C labels, and report order effects",
+        "square, hands blocked) with its A/B/C labels, and report order effects (default: "
+        "each volunteer's trials hand by hand, in the modes' order standalone, shared, "
+        "impedance)",
     )  # fmt: skip
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+
+
+SIMULATION_OPTIONS = (
+    "volunteers", "draw", "seed", "jobs", "dask", "loops", "time_cap", "protocol",
+)  # fmt: skip
+"""Options of a simulated study, which a report of recorded trials (--db) does not take."""
+DEFAULTS = {"volunteers": 10, "draw": "paper", "seed": 0, "jobs": 1, "loops": 4, "time_cap": 60.0}
+"""The simulated study's defaults (the options' own default is None, to tell what was given)."""
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _refused(args: argparse.Namespace) -> str | None:
+    """Why the options cannot go together (one given where it would be ignored), or None;
+    fills in the defaults of those not given."""
+    if args.db is not None:
+        given = [_flag(n) for n in SIMULATION_OPTIONS if getattr(args, n) is not None]
+        if given:
+            return f"{', '.join(given)}: for simulated volunteers, not a report of --db"
+    elif args.select is not None:
+        return "--select chooses among recorded trials: give --db"
+    if args.population is not None and args.draw is not None:
+        return "--draw: the volunteers come from --population"
+    for name, value in DEFAULTS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+    if not 0 <= args.seed < 2**63:
+        return f"--seed = {args.seed} must be an integer >= 0"
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -79,10 +122,11 @@ def run(args: argparse.Namespace) -> int:
     from app.study.report import write_report
 
     out = pathlib.Path(args.out)
-    if args.select is not None and not args.db:
-        print("pbsc study: --select chooses among recorded trials: give --db", file=sys.stderr)
+    refused = _refused(args)
+    if refused is not None:
+        print(f"pbsc study: {refused}", file=sys.stderr)
         return 2
-    if args.db:
+    if args.db is not None:
         try:
             study = load_db(args.db, args.select)
             protocol = load_protocol(args.db)
@@ -103,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     try:
         check_run_options(args.loops, args.time_cap)
-        if args.population:
+        if args.population is not None:
             volunteers = load_population(args.population)
         else:
             volunteers = draw_population(args.volunteers, args.seed, args.draw)
@@ -140,7 +184,11 @@ def run(args: argparse.Namespace) -> int:
         for r in records
         if not r.complete
     ]
-    drawn = f"from {args.population}" if args.population else f"{args.draw}, seed {args.seed}"
+    drawn = (
+        f"from {args.population}"
+        if args.population is not None
+        else f"{args.draw}, seed {args.seed}"
+    )
     source = (
         f"{len(volunteers)} simulated volunteers ({drawn}), "
         f"{args.loops} loops per trial, the first discarded; {timing}"

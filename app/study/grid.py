@@ -27,13 +27,15 @@ from typing import Any
 
 from app.loop.person import PersonParams
 from app.study.population import POPULATIONS, VolunteerSpec, draw_population, read_json
+from app.study.sweep_store import column_name
 from app.study.trials import TrialSpec, study_specs
 from controller.errors import PbscError
 from controller.params import LawParams, ParameterError, RangedParams
 
-LAW_PREFIX, PERSON_PREFIX = "law.", "person."
-"""Column prefixes of swept values in trials.parquet and cells.parquet: the law and the person
-share field names (damping, duration)."""
+LAW_PREFIX, PERSON_PREFIX = "law", "person"
+"""Column prefixes of swept values in trials.parquet and cells.parquet (`law_rho_min`,
+`person_speed`; `app.study.sweep_store.column_name`): the law and the person share field names
+(damping, duration)."""
 _KEYS = ("volunteers", "seed", "draw", "params", "population")
 
 
@@ -62,8 +64,8 @@ class Grid:
     @property
     def axes(self) -> tuple[str, ...]:
         """Column names of the swept values, law parameters first."""
-        return tuple(LAW_PREFIX + k for k in self.params) + tuple(
-            PERSON_PREFIX + k for k in self.population
+        return tuple(column_name(LAW_PREFIX, k) for k in self.params) + tuple(
+            column_name(PERSON_PREFIX, k) for k in self.population
         )
 
     def cells(self) -> list[Cell]:
@@ -73,8 +75,8 @@ class Grid:
         out = []
         for i, values in enumerate(product):
             point = dict(zip(names, values, strict=True))
-            law = LawParams().replace(**{k: point[LAW_PREFIX + k] for k in self.params})
-            traits = {k: point[PERSON_PREFIX + k] for k in self.population}
+            law = LawParams().replace(**{k: point[column_name(LAW_PREFIX, k)] for k in self.params})
+            traits = {k: point[column_name(PERSON_PREFIX, k)] for k in self.population}
             out.append(Cell(i, point, law, traits))
         return out
 

@@ -23,7 +23,7 @@ from typing import Any
 
 import pandas as pd
 
-from app.study.engine import Engine, EngineError
+from app.study.engine import Engine, EngineError, add_engine_options
 from app.study.grid import Cell, Grid, GridError, cell_specs, load_grid
 from app.study.population import PopulationError, VolunteerSpec, load_population
 from app.study.statistics import trials_frame
@@ -80,23 +80,24 @@ def run_sweep(
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("grid", metavar="GRID.json", help="the grid (docs/sweep.md)")
-    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    where = parser.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=int, default=1, metavar="N", help="parallel processes")
-    where.add_argument("--dask", metavar="ADDRESS", help="Dask scheduler to send trials to")
     parser.add_argument(
-        "--population", metavar="FILE", help="population JSON instead of the grid's draw"
-    )
+        "--out", required=True, metavar="DIR",
+        help="output folder; the same command on the same folder resumes",
+    )  # fmt: skip
+    add_engine_options(parser, 1)
     parser.add_argument(
-        "--loops", type=int, default=4, help="loops per trial, the first discarded (default 4)"
-    )
+        "--population", metavar="FILE",
+        help="population JSON instead of the grid's draw (default: the grid's volunteers, draw "
+        "and seed)",
+    )  # fmt: skip
     parser.add_argument(
-        "--time-cap",
-        type=float,
-        default=60.0,
-        metavar="S",
-        help="simulated seconds after which a trial stops incomplete (default 60)",
-    )
+        "--loops", type=int, default=4, metavar="L",
+        help="loops per trial, the first discarded, 2-100 (default 4)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--time-cap", type=float, default=60.0, metavar="S",
+        help="simulated seconds after which a trial stops incomplete, 1-3600 (default 60)",
+    )  # fmt: skip
 
 
 def _description(
@@ -115,8 +116,12 @@ def run(args: argparse.Namespace) -> int:
     out = pathlib.Path(args.out)
     try:
         check_run_options(args.loops, args.time_cap)
-        grid = load_grid(args.grid, population_file=bool(args.population))
-        volunteers = load_population(args.population) if args.population else grid.volunteer_specs()
+        grid = load_grid(args.grid, population_file=args.population is not None)
+        volunteers = (
+            load_population(args.population)
+            if args.population is not None
+            else grid.volunteer_specs()
+        )
         cells = grid.cells()
         specs = {
             c.id: cell_specs(c, volunteers, grid.seed, args.loops, args.time_cap) for c in cells
@@ -142,7 +147,11 @@ def run(args: argparse.Namespace) -> int:
     store.write_trials([c.id for c in cells])
     summaries = pd.DataFrame([store.summary(c.id) for c in cells])
     write_frame(summaries, out / "cells.parquet")
-    drawn = f"from {args.population}" if args.population else f"{grid.draw}, seed {grid.seed}"
+    drawn = (
+        f"from {args.population}"
+        if args.population is not None
+        else f"{grid.draw}, seed {grid.seed}"
+    )
     source = (
         f"{len(volunteers)} simulated volunteers ({drawn}), {args.loops} loops per trial, "
         f"the first discarded; grid {json.dumps(grid.as_dict())}"

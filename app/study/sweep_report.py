@@ -5,6 +5,9 @@ and the region where shared beats each other mode.
 
 "Shared beats X" in a cell: shared's mean RMSPE is lower than X's, and a repeated-measures ANOVA
 of the two modes x hands over the volunteers with all four trials complete gives p < ALPHA.
+
+Column names are identifiers (`app.study.sweep_store.column_name`): `mean_rmspe_shared`,
+`H1_p`, `H3p_effect` (H3'), `SA_SC_eta_exec_statistic`, `beats_standalone_margin`.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from app.loop.trial import HANDS
 from app.study.blocks import Block, Figure, Heading, Html, Items, Markdown, Paragraph, Table, fmt
 from app.study.grid import Cell
 from app.study.statistics import PAPER_TABLE1, finite, hypothesis_tests, rm_anova
+from app.study.sweep_store import column_name
 from controller.params import MODES
 
 ALPHA = 0.05
@@ -34,9 +38,10 @@ MEAN_METRICS = ("rmspe", "eta_exec", "force", "disagreement", "completion_time")
 
 def cell_summary(cell: Cell, frame: pd.DataFrame) -> dict[str, Any]:
     """The cells.parquet row of `cell` from its trials: the swept values, trial counts, each
-    mode's mean of MEAN_METRICS, each hypothesis's '<key>.statistic', '.p', '.effect' (partial
-    eta squared of the mode effect) and '.direction_ok', and 'beats.<mode>' with its '.margin'
-    (the other mode's mean RMSPE minus shared's, %) and '.p'."""
+    mode's mean of MEAN_METRICS ('mean_<metric>_<mode>'), each hypothesis's '<key>_statistic',
+    '_p', '_effect' (partial eta squared of the mode effect) and '_direction_ok', and
+    'beats_<mode>' with its '_margin' (the other mode's mean RMSPE minus shared's, %) and '_p'
+    (every name through `column_name`: H3' is H3p)."""
     done = frame[frame["complete"]]
     row: dict[str, Any] = {
         "cell": cell.id,
@@ -47,18 +52,18 @@ def cell_summary(cell: Cell, frame: pd.DataFrame) -> dict[str, Any]:
     for metric in MEAN_METRICS:
         for mode in MODES:
             values = done.loc[done["mode"] == mode, metric].astype(float)
-            row[f"mean.{metric}.{mode}"] = finite(values.mean()) if len(values) else None
+            row[column_name("mean", metric, mode)] = finite(values.mean()) if len(values) else None
     for key, test in hypothesis_tests(frame).items():
         effect = test.anova.first if test.anova else None
-        row[f"{key}.statistic"] = finite(effect.f) if effect else None
-        row[f"{key}.p"] = finite(effect.p) if effect else None
-        row[f"{key}.effect"] = finite(effect.partial_eta_squared) if effect else None
-        row[f"{key}.direction_ok"] = test.direction_ok
+        row[column_name(key, "statistic")] = finite(effect.f) if effect else None
+        row[column_name(key, "p")] = finite(effect.p) if effect else None
+        row[column_name(key, "effect")] = finite(effect.partial_eta_squared) if effect else None
+        row[column_name(key, "direction_ok")] = test.direction_ok
     for other in OTHERS:
         margin, p = _versus_shared(done, other)
-        row[f"beats.{other}.margin"] = margin
-        row[f"beats.{other}.p"] = p
-        row[f"beats.{other}"] = bool(
+        row[column_name("beats", other, "margin")] = margin
+        row[column_name("beats", other, "p")] = p
+        row[column_name("beats", other)] = bool(
             margin is not None and margin > 0 and p is not None and p < ALPHA
         )
     return row
@@ -119,7 +124,7 @@ def write_sweep_report(
 
 
 def _region(cells: pd.DataFrame, axes: tuple[str, ...], other: str) -> str:
-    won = cells[cells[f"beats.{other}"].astype(bool)]
+    won = cells[cells[column_name("beats", other)].astype(bool)]
     where = "; ".join(
         ", ".join(f"{a} = {fmt(r[a])}" for a in axes) or "the one cell" for _, r in won.iterrows()
     )
@@ -138,12 +143,15 @@ def _cells_table(cells: pd.DataFrame, axes: tuple[str, ...]) -> Table:
     )
     rows = []
     for _, r in cells.iterrows():
-        tests = (f"{fmt(r[f'{k}.effect'], 3)} ({fmt(r[f'{k}.p'], 2)})" for k in PAPER_TABLE1)
+        tests = (
+            f"{fmt(r[column_name(k, 'effect')], 3)} ({fmt(r[column_name(k, 'p')], 2)})"
+            for k in PAPER_TABLE1
+        )
         rows.append(
             (
                 *(fmt(r[a]) for a in axes),
                 f"{r['complete']}/{r['trials']}",
-                *(fmt(r[f"mean.rmspe.{m}"], 3) for m in MODES),
+                *(fmt(r[column_name("mean", "rmspe", m)], 3) for m in MODES),
                 *tests,
             )
         )
@@ -165,7 +173,7 @@ def _panels(cells: pd.DataFrame, rest: list[str]) -> list[tuple[str, pd.DataFram
 
 def _signed_effect(row: pd.Series, key: str) -> float:
     """Partial eta squared, negative where shared goes the other way than the paper expects."""
-    effect, ok = row[f"{key}.effect"], row[f"{key}.direction_ok"]
+    effect, ok = row[column_name(key, "effect")], row[column_name(key, "direction_ok")]
     if effect is None or not math.isfinite(float(effect)):
         return math.nan
     return -float(effect) if ok is False else float(effect)
@@ -180,7 +188,7 @@ def _figures(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = [*PAPER_TABLE1, *(f"beats.{o}" for o in OTHERS)]
+    keys = [*PAPER_TABLE1, *(column_name("beats", o) for o in OTHERS)]
     figures = []
     panels = _panels(cells, rest)
     for number, key in enumerate(keys, start=1):
@@ -189,12 +197,12 @@ def _figures(
             _draw(ax, part, shown, key)
             ax.set_title(title or key, fontsize=9)
         fig.tight_layout()
-        file = f"sweep_{key.replace(' ', '_').replace(chr(39), 'p').replace('.', '_')}.png"
+        file = f"sweep_{column_name(key)}.png"
         fig.savefig(out / file, dpi=90)
         plt.close(fig)
-        if key.startswith("beats."):
+        if key.startswith("beats_"):
             caption = (
-                f"Shared against {key.split('.')[1]}: mean RMSPE margin (% points, "
+                f"Shared against {key.removeprefix('beats_')}: mean RMSPE margin (% points, "
                 f"positive: shared lower); * p < {ALPHA:g}, ** p < 0.01."
             )
         else:
@@ -207,12 +215,12 @@ def _figures(
 
 
 def _value_and_p(row: pd.Series, key: str) -> tuple[float, float]:
-    if key.startswith("beats."):
-        margin, p = row[f"{key}.margin"], row[f"{key}.p"]
+    if key.startswith("beats_"):
+        margin, p = row[column_name(key, "margin")], row[column_name(key, "p")]
         return (math.nan if margin is None else float(margin)), (
             math.nan if p is None else float(p)
         )
-    p = row[f"{key}.p"]
+    p = row[column_name(key, "p")]
     return _signed_effect(row, key), (math.nan if p is None else float(p))
 
 

@@ -11,6 +11,12 @@ Each file is written to a temporary name and renamed, so a process killed at any
 only whole files: a rerun skips the finished cells and, of the others, the finished trials.
 A killed sweep loses at most the trials that were running. A cell counts as finished once its
 summary exists, which is written last.
+
+Every column name is an identifier (`column_name`: `law_rho_min`, `mean_rmspe_shared`,
+`H3p_p`), so that pandas' `query` and SQL (DuckDB) take it without quotes. A folder written by
+an earlier pbsc, whose names were dotted (`law.rho_min`, `mean.rmspe.shared`, `H3'.p`), reads
+with the names of now (parts, cell files and summaries alike), so such a sweep resumes, and its
+trials.parquet and cells.parquet are written anew with them.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import re
 import shutil
 from typing import Any
 
@@ -30,6 +37,24 @@ PART_SUFFIX = ".parquet"
 
 class SweepStoreError(PbscError, ValueError):
     """The folder holds a different sweep."""
+
+
+_NOT_IN_A_NAME = re.compile(r"[^0-9A-Za-z_]+")
+
+
+def column_name(*parts: str) -> str:
+    """The column of `parts` joined by "_", as an identifier: H3' is H3p, |delta| abs_delta, %
+    pct, any other run of characters outside [0-9A-Za-z_] one "_" (`column_name("law", "rho_min")`
+    is law_rho_min, `column_name("SA-SC eta_exec", "p")` SA_SC_eta_exec_p). Of one name an
+    earlier pbsc wrote (`law.rho_min`, `H3' |delta|.p`), the name it has now; of a name of now,
+    itself."""
+    text = "_".join(parts).replace("'", "p").replace("|delta|", "abs_delta").replace("%", "pct")
+    return _NOT_IN_A_NAME.sub("_", text).strip("_")
+
+
+def _current(frame: pd.DataFrame) -> pd.DataFrame:
+    """`frame` with the column names of now (an earlier pbsc's dotted ones renamed)."""
+    return frame.rename(columns={name: column_name(name) for name in frame.columns})
 
 
 def _atomic(path: pathlib.Path, write: Any) -> None:
@@ -92,12 +117,15 @@ class SweepStore:
         in the order of its specs."""
         file = self._cell(cell, ".parquet")
         if file.exists():
-            return pd.read_parquet(file, engine="pyarrow")
+            return _current(pd.read_parquet(file, engine="pyarrow"))
         parts = sorted((self.out / "parts" / f"{cell:05d}").glob(f"*{PART_SUFFIX}"))
-        return pd.concat([pd.read_parquet(p, engine="pyarrow") for p in parts], ignore_index=True)
+        frames = [_current(pd.read_parquet(p, engine="pyarrow")) for p in parts]
+        return pd.concat(frames, ignore_index=True)
 
     def summary(self, cell: int) -> dict[str, Any]:
-        return json.loads(self._cell(cell, ".json").read_text())
+        """The summary row of a finished cell, with the column names of now."""
+        row = json.loads(self._cell(cell, ".json").read_text())
+        return {column_name(name): value for name, value in row.items()}
 
     def write_trials(self, cells: list[int]) -> pathlib.Path:
         """DIR/trials.parquet from the finished cells' files, one row group per cell, one cell
@@ -111,6 +139,9 @@ class SweepStore:
             writer = None
             for cell in cells:
                 table = pq.read_table(self._cell(cell, ".parquet"))
+                names = [column_name(n) for n in table.column_names]
+                if names != table.column_names:  # an earlier pbsc's cell file
+                    table = table.rename_columns(names)
                 if writer is None:
                     writer = pq.ParquetWriter(tmp, table.schema)
                 writer.write_table(table.cast(writer.schema))

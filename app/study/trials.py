@@ -197,6 +197,6 @@ def check_run_options(loops: int, time_cap: float) -> None:
     """Refuse a trial's loops or time cap out of range, naming the command-line option (of
     `pbsc study` and `pbsc sweep`, which both take them)."""
     if not (2 <= loops <= 100):
-        raise ParameterError(f"loops = {loops!r} is out of range [2, 100]")
+        raise ParameterError(f"--loops = {loops!r} is out of range [2, 100]")
     if not (1.0 <= time_cap <= 3600.0):
-        raise ParameterError(f"time-cap = {time_cap!r} is out of range [1, 3600]")
+        raise ParameterError(f"--time-cap = {time_cap!r} is out of range [1, 3600]")

@@ -110,7 +110,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     what = parser.add_mutually_exclusive_group()
     what.add_argument("--law", action="store_true", help="only the shared law's step time")
     what.add_argument("--json", action="store_true", help="every figure as one JSON object")
-    parser.add_argument("--steps", type=int, default=20000, help="timed steps (default 20000)")
+    parser.add_argument(
+        "--steps", type=int, default=20000, help="timed steps, at least 100 (default 20000)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -75,6 +75,8 @@ class DemoOptions:
     """--token: access token of REST, the WebSocket and the feedback page."""
     no_viewer: bool = False
     """--no-viewer: REST and the feedback page only."""
+    robot: str | None = None
+    """--robot: "sim", "franka" or "franky-sim" (docs/franka.md)."""
 
     def to_argv(self) -> list[str]:
         """The options as `pbsc demo` arguments, in the fields' order."""

@@ -49,6 +49,7 @@ from app.recording.reader import Reader
 from app.tools.harness import DemoNotStarted, DemoOptions, DemoProcess, start_demo, stop_demo
 from controller.errors import PbscError
 from controller.params import MODES
+from robot.model import ModelError, resolve_model
 
 RTF_TARGET = 0.99
 """Smallest acceptable real-time factor of a session over the run."""
@@ -521,9 +522,16 @@ def soak(
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--sessions", type=int, default=4, help="concurrent sessions (1-16)")
-    parser.add_argument("--minutes", type=float, default=10.0, help="length of the run (min)")
-    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument(
+        "--sessions", type=int, default=4, metavar="N", help="concurrent sessions, 1-16"
+    )
+    parser.add_argument(
+        "--minutes", type=float, default=10.0, metavar="M",
+        help="length of the run in minutes, over 0 and up to 1440",
+    )  # fmt: skip
+    parser.add_argument(
+        "--json", action="store_true", help="print the report as JSON, not as a table"
+    )
     parser.add_argument(
         "--viser-tabs", type=int, default=0, metavar="N",
         help="make N of the sessions real Viser tabs in Chromium (software WebGL: each costs "
@@ -531,7 +539,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     add_shared_option(
         parser, "--loop-processes",
-        help="the server's loop processes (default: pbsc demo's, one per session)",
+        help="the server's loop processes, 1 to --sessions (default: pbsc demo's, one per "
+        "session)",
     )  # fmt: skip
     add_shared_option(
         parser, "--loop-cpus",
@@ -559,12 +568,23 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.minutes) and 0.0 < args.minutes <= 24 * 60):
         print(f"pbsc soak: --minutes = {args.minutes} is out of range (0, 1440]", file=sys.stderr)
         return 2
+    if args.loop_processes is not None and not 1 <= args.loop_processes <= args.sessions:
+        print(
+            f"pbsc soak: --loop-processes = {args.loop_processes} is out of range "
+            f"[1, {args.sessions}] (the sessions)", file=sys.stderr,
+        )  # fmt: skip
+        return 2
     if args.loop_cpus is not None:
         try:
             split_cpus(args.loop_cpus)
         except ValueError as error:
             print(f"pbsc soak: --loop-cpus {error}", file=sys.stderr)
             return 2
+    try:
+        resolve_model(args.model)  # here, not as the server's exit status after it started
+    except ModelError as error:
+        print(f"pbsc soak: --model {args.model}: {error}", file=sys.stderr)
+        return 2
     with contextlib.ExitStack() as stack:
         if args.data is None:
             data = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="pbsc-soak-")))

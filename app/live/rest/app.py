@@ -11,6 +11,8 @@ The routes live in the room's modules: sessions.py, trials.py, participants.py (
 protocol), feedback.py (the feedback socket); this module puts them together with the pages and
 maps every room's errors once, by exception handlers (REFUSALS; app.live.rest.problems).
 
+Pages: `/feedback` (the feedback page of `?session=ID`) and `/`, which leads to it.
+
 Access: with a `token`, every request but the static assets and the API docs must carry it
 (`Authorization: Bearer TOKEN` or `?token=TOKEN`), else 401, a WebSocket handshake included
 (app.live.rest.guard.TokenGuard). No request parameter reaches a filesystem path: the page and the
@@ -23,7 +25,7 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path as FilePath
 
-from fastapi import APIRouter, FastAPI
+from fastapi import APIRouter, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
@@ -49,8 +51,12 @@ pages = APIRouter(include_in_schema=False)
 
 
 @pages.get("/")
-def index() -> RedirectResponse:
-    return RedirectResponse("/docs")
+def index(request: Request) -> RedirectResponse:
+    """The feedback page, what a visitor of the server's address expects, with the query as
+    given (?session=ID, ?token=TOKEN); without a session the page says where to get one (the
+    link in the 3-D view). The API's documentation stays at /docs."""
+    query = request.url.query
+    return RedirectResponse("/feedback" + (f"?{query}" if query else ""), status_code=307)
 
 
 @pages.get("/feedback")
