@@ -17,7 +17,14 @@ import numpy as np
 import pytest
 from conftest import wait_until
 
-from app.tools.harness import READY_TIMEOUT, DemoOptions, DemoProcess, start_demo, stop_demo
+from app.tools.harness import (
+    READY_TIMEOUT,
+    DemoOptions,
+    DemoProcess,
+    free_port,
+    start_demo,
+    stop_demo,
+)
 from robot.frankysim import FRANKY_SIM_START_TIMEOUT, INSTALL, FrankySim, installed
 
 pytestmark = [pytest.mark.franka, pytest.mark.slow]
@@ -147,7 +154,7 @@ def test_the_refusal_of_a_kernel_without_real_time_names_the_setting_and_the_doc
     try:
         result = subprocess.run(
             [sys.executable, "-m", "app.cli", "demo", "--robot", "franka", "--robot-ip",
-             sim.host, "--no-viewer", "--data", str(tmp_path)],
+             sim.host, "--no-viewer", "--data", str(tmp_path), "--api-port", str(free_port())],
             cwd=ROOT, capture_output=True, text=True, timeout=120,
         )  # fmt: skip
     finally:
@@ -185,7 +192,7 @@ def test_a_missing_package_is_one_line_naming_the_extra(
     extra = ["--robot-ip", "192.0.2.1"] if robot == "franka" else []
     result = subprocess.run(
         [sys.executable, "-c", BLOCKED, blocked, "demo", "--robot", robot, *extra,
-         "--no-viewer", "--data", str(tmp_path)],
+         "--no-viewer", "--data", str(tmp_path), "--api-port", str(free_port())],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert result.returncode == 2, result.stdout + result.stderr

@@ -318,7 +318,7 @@ def test_pbsc_demo_with_an_unreachable_arm_says_so_in_one_line_and_exits_2(tmp_p
     closed = free_loopback()  # nothing listens on its port 1337
     result = subprocess.run(
         [sys.executable, "-m", "app.cli", "demo", "--robot", "franka", "--robot-ip", closed,
-         "--no-viewer", "--data", str(tmp_path)],
+         "--no-viewer", "--data", str(tmp_path), "--api-port", str(free_port())],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert result.returncode == 2
