@@ -19,6 +19,8 @@ import pytest
 from conftest import poll_json, running_demo, wait_until
 from test_recording_recorder import CIRCLE, begin, circle_rows
 
+from app.live.manager import SessionManager
+from app.live.view.viewer import trial_line
 from app.recording.maintenance import check
 from app.recording.participants import ParticipantStore, ParticipantStoreError
 from app.recording.recorder import Recorder
@@ -80,6 +82,11 @@ def test_a_full_disk_loses_only_the_rows_that_did_not_fit_and_recording_resumes(
     ended = []
     recorder.end_trial(trial_id, "completed", CIRCLE, lambda *end: ended.append(end))
     assert recorder.flush() and ended[0][0] == "incomplete"
+    # The experimenter's Viser panel says so, under the trial line, naming the disk.
+    manager = SessionManager(1, recorder)
+    line = trial_line(manager.create("headless").snapshot())
+    manager.close_all()
+    assert "**Not recording** — not recording: cannot write" in line and "disk is full" in line
 
     ballast.unlink()
     wait_until(lambda: recorder.ok, 10.0, "recording to resume once the disk has room")

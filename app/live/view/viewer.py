@@ -383,12 +383,7 @@ class _Tab:
         )
         self.recover.disabled = ok
         self.recover.visible = not ok
-        self.trial.content = (
-            f"Trial: **{snap.trial_status}**"
-            + (f" (#{snap.trial_id})" if snap.trial_id is not None else "")
-            + f" · loop {snap.loop_count} of {snap.trial_loops} · {snap.trial_time:.1f} s"
-            + ("" if snap.recording else f"\n\n**Not recording** — {snap.recording_message}")
-        )
+        self.trial.content = trial_line(snap)
         self.readouts.content = _readouts(snap)
         self.charts.add(snap)
         if self._frame % CHART_EVERY == 0:
@@ -412,6 +407,17 @@ def _ee_home(model: mujoco.MjModel) -> np.ndarray:
         data.qpos[model.joint(name).qposadr[0]] = q
     mujoco.mj_kinematics(model, data)
     return data.site(EE_SITE).xpos.copy()
+
+
+def trial_line(snap: Snapshot) -> str:
+    """The Trial folder's status: the trial, its loops and time, and why nothing is recorded
+    when recording fails (a full disk: docs/recording.md)."""
+    return (
+        f"Trial: **{snap.trial_status}**"
+        + (f" (#{snap.trial_id})" if snap.trial_id is not None else "")
+        + f" · loop {snap.loop_count} of {snap.trial_loops} · {snap.trial_time:.1f} s"
+        + ("" if snap.recording else f"\n\n**Not recording** — {snap.recording_message}")
+    )
 
 
 def _readouts(snap: Snapshot) -> str:
