@@ -92,6 +92,8 @@ class Writer:
     def write(self, items: list[messages.Item]) -> None:
         """Apply queued items in one transaction; then answer flushes and trials' ends."""
         work: list[TrialRow | _Ending | tuple[int, list[Any]]] = []
+        ended: dict[int, dict[str, Any] | None] = {}
+        """Each ended trial's metrics, for its answer."""
         for item in items:
             match item:
                 case messages.Begin(trial=trial):
@@ -113,7 +115,7 @@ class Writer:
                         np.concatenate(blocks) if blocks else np.empty((0, len(SAMPLE_COLUMNS)))
                     )
                     choices = self.params.pop(trial_id, None) or MetricParams()
-                    metrics = metrics_of(trial_rows, path, choices)
+                    metrics = ended[trial_id] = metrics_of(trial_rows, path, choices)
                     metrics_json = None if metrics is None else json.dumps(metrics)
                     work.append(_Ending(trial_id, status, ended_at, metrics_json, samples))
         self.commit(work)
@@ -121,9 +123,8 @@ class Writer:
             if isinstance(item, messages.Flush):
                 self.replies.send(messages.Answer(item.token, None))
             elif isinstance(item, messages.End) and item.token is not None:
-                self.replies.send(messages.Answer(
-                    item.token, self._metrics_of(item.trial_id, work), self._status_of(item)
-                ))  # fmt: skip
+                status = self._ended_status(item.trial_id, item.status)  # as written, or to be
+                self.replies.send(messages.Answer(item.token, ended[item.trial_id], status))
 
     def commit(
         self, work: list[TrialRow | _Ending | tuple[int, list[Any]]], room: bool = False
@@ -182,17 +183,6 @@ class Writer:
     def _ended_status(self, trial_id: int, status: str) -> str:
         """A trial that lost rows does not end 'completed'."""
         return "incomplete" if status == "completed" and self.lost.get(trial_id) else status
-
-    def _status_of(self, end: messages.End) -> str:
-        """The status `end`'s trial has, or will have once its end is written."""
-        return self._ended_status(end.trial_id, end.status)
-
-    @staticmethod
-    def _metrics_of(trial_id: int, work: list[Any]) -> dict[str, Any] | None:
-        for part in work:
-            if isinstance(part, _Ending) and part.trial_id == trial_id:
-                return None if part.metrics_json is None else json.loads(part.metrics_json)
-        return None
 
     def _roll_back(self) -> None:
         assert self.db is not None
