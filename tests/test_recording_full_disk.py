@@ -135,10 +135,11 @@ def test_the_experimenter_sees_a_full_disk_and_the_demo_recovers_without_a_resta
         assert integrity(small_disk / "pbsc.sqlite3") == ("ok",)
 
         ballast.unlink()
-        poll_json(
-            http, f"/api/sessions/{other}/state", lambda s: s["recording"], timeout=60,
-            what="recording to resume once the disk has room",
-        )  # fmt: skip
+        for session in (other, sid):  # each loop process's writer finds room on its own
+            poll_json(
+                http, f"/api/sessions/{session}/state", lambda s: s["recording"], timeout=60,
+                what="recording to resume once the disk has room",
+            )  # fmt: skip
         trial = poll_json(
             http, f"/api/trials/{trial_id}", lambda t: t["status"] != "running", timeout=30,
             what="the stopped trial's end to be written",
