@@ -15,9 +15,10 @@ Per step (`step`):
    then scaled uniformly to the velocity limits;
 7. `q_target += qd * dt`; `(q_target, qd)` go to the joint servos.
 
-Steps 1-7 after the kinematics and pinocchio's log3 are one function compiled by numba
-(`_step`): written with numpy on 3- to 7-element arrays they were some 30 calls, each costing
-more than its arithmetic, a large share of the 1 kHz loop's time (figures in docs/robot.md).
+The kinematics at the joint target, the orientation error and steps 1-7 are one function
+compiled by numba (`advance`; steps 1-7 alone are `_step`): written with numpy on 3- to
+7-element arrays they were some 30 calls, each costing more than its arithmetic, a large share
+of the 1 kHz loop's time (figures in docs/robot.md).
 The compiled code keeps the GIL (robot/plant.py says why that matters). It is compiled when
 this module is first imported in a checkout and loaded from numba's cache in `__pycache__`
 after that, both too slow for a first step inside the loop.
@@ -26,11 +27,11 @@ after that, both too slow for a first step inside the loop.
 import math
 
 import numpy as np
-import pinocchio as pin
 from numba import njit
 
 from controller.params import DT
-from robot.kinematics import Kinematics
+from robot.kernels import sources_digest
+from robot.kinematics import Kinematics, chain_kinematics, log3
 from robot.model import HOME_Q
 from robot.params import InterfaceParams
 
@@ -182,6 +183,38 @@ def _step(v, jac, error, limits, gains, bounds, state, q, qd, factor, twist, dt)
     return invalid
 
 
+ADVANCE = (
+    "b1(f8[::1], f8[:, :, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1],"
+    " f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1],"
+    " f8[:, ::1], f8[::1], f8)"
+)
+
+
+def _advance_kernel(salt: int):
+    """`advance`, keyed on the kinematics it compiles in (robot/kernels.py)."""
+
+    def advance(v, chain_rotation, chain_translation, position, rotation, jacobian,
+                reference, scratch, error, limits, gains, bounds, state, q, qd, factor, twist,
+                dt):  # fmt: skip
+        """`CartesianVelocityInterface.step`: the EE pose and Jacobian at the joint target q
+        (`chain_kinematics` into position, rotation, jacobian), the orientation error
+        log3(reference R^T) (scratch (3, 3), error (3,)), then `_step` with the rest of its
+        arguments; returns whether `v` was invalid."""
+        assert salt
+        chain_kinematics(q, chain_rotation, chain_translation, position, rotation, jacobian)
+        for i in range(3):
+            for j in range(3):
+                scratch[i, j] = (reference[i, 0] * rotation[j, 0] + reference[i, 1] * rotation[j, 1]
+                                 + reference[i, 2] * rotation[j, 2])  # fmt: skip
+        log3(scratch, error)
+        return _step(v, jacobian, error, limits, gains, bounds, state, q, qd, factor, twist, dt)
+
+    return njit(ADVANCE, cache=True)(advance)
+
+
+advance = _advance_kernel(sources_digest("robot.kinematics"))
+
+
 class CartesianVelocityInterface:
     """EE linear velocity commands to joint position/velocity targets, like libfranka's
     Cartesian velocity control (orientation held), at period DT."""
@@ -224,6 +257,12 @@ class CartesianVelocityInterface:
         """True when the last command was non-finite (replaced by zero)."""
         self._factor = np.zeros((6, 6))
         self._twist = np.zeros(6)
+        self._pose = np.zeros(3), np.zeros((3, 3)), np.zeros((6, 7)), np.zeros((3, 3))
+        self.advance_args = (*kinematics.chain, *self._pose[:3], self.rotation_reference,
+                             self._pose[3], np.zeros(3), self._limits, self._gains, self._bounds,
+                             self._state, self.q_target, self.qd_target, self._factor,
+                             self._twist)  # fmt: skip
+        """The arguments of `advance` after `v` and before the period, for this interface."""
 
     def reset(self, q: np.ndarray) -> None:
         """Start at rest at joint configuration `q` (rad, (7,)) and hold the orientation
@@ -262,11 +301,5 @@ class CartesianVelocityInterface:
         v = np.asarray(v, dtype=float)
         if v.shape != (3,):  # the compiled step does not check its indices
             raise ValueError(f"v must be a 3-vector (m/s), got shape {v.shape}")
-        kin = self.kinematics
-        kin.update(self.q_target)
-        error = pin.log3(self.rotation_reference @ kin.rotation.T)
-        self.invalid_input = _step(
-            v, kin.jacobian, error, self._limits, self._gains, self._bounds, self._state,
-            self.q_target, self.qd_target, self._factor, self._twist, DT,
-        )  # fmt: skip
+        self.invalid_input = advance(np.ascontiguousarray(v), *self.advance_args, DT)
         return self.q_target, self.qd_target

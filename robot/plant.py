@@ -17,17 +17,16 @@ configuration being integrated, not the previous one.
 The GIL: MuJoCo's Python bindings release it in every call, and the live server's other threads
 (REST, feedback streams, Viser) then take it, for up to a switch interval each time, so a step
 of microseconds could take milliseconds (docs/robot.md has the figures). So, where a MuJoCo
-error cannot happen in a step, the two step calls go straight to the MuJoCo library through
-ctypes.PyDLL, which keeps the GIL for their few microseconds (`_step_calls`).
+error cannot happen in a step (`_direct`), the whole step is one compiled kernel (`advance`)
+that calls the MuJoCo library itself and keeps the GIL for its few microseconds.
 """
 
-import ctypes
 import pathlib
-from collections.abc import Callable
-from functools import partial
 
+import llvmlite.binding
 import mujoco
 import numpy as np
+from numba import njit, types
 
 from controller.params import DT
 from robot.model import EE_SITE, JOINT_NAMES, ModelError
@@ -35,42 +34,61 @@ from robot.params import SensorParams
 from robot.sensor import ForceSensor
 
 
-def _index(addresses: list[int]) -> slice | np.ndarray:
-    """A slice where the addresses are consecutive (a view: reading through it in the 1 kHz
-    loop allocates no gathered copy), else an index array."""
-    if all(b == a + 1 for a, b in zip(addresses, addresses[1:], strict=False)):
-        return slice(int(addresses[0]), int(addresses[-1]) + 1)
-    return np.array(addresses)
+def _consecutive(model_path: object, what: str, addresses: list[int]) -> slice:
+    """The slice of `addresses`, which must be consecutive: reading through it in the 1 kHz
+    loop gives a view (the compiled steps read and write MjData's arrays in place)."""
+    if any(b != a + 1 for a, b in zip(addresses, addresses[1:], strict=False)):
+        raise ModelError(f"{model_path}: the FR3's {what} are not consecutive: {addresses}")
+    return slice(int(addresses[0]), int(addresses[-1]) + 1)
 
 
-def _step_calls(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[Callable[[], None], ...]:
-    """`mj_step1` and `mj_step2` of (model, data), as calls that keep the GIL where a MuJoCo
-    error cannot happen in a step, else through the bindings.
+def _direct(model: mujoco.MjModel) -> bool:
+    """Whether a step of `model` can go straight to the MuJoCo library (`advance`).
 
     Called directly, a MuJoCo error (mju_error) would end the process, where the bindings raise
     it. A step's errors are arena overflows, and without contacts the constraints are the joint
     limits at most: on the bundled FR3 with every limit active, 7.3 KB of a 13.6 MB arena. So
     the direct calls are used only when no two geoms can collide (contype/conaffinity, no
     explicit pairs, or contacts disabled) and the MuJoCo library file is found beside the
-    bindings.
+    bindings (`LIBRARY`).
     """
-    fallback = (partial(mujoco.mj_step1, model, data), partial(mujoco.mj_step2, model, data))
     collide = model.geom_contype[:, None] & model.geom_conaffinity[None, :]
     collide |= collide.T
     np.fill_diagonal(collide, 0)
     contacts_off = model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
-    if not contacts_off and (model.npair > 0 or collide.any()):
-        return fallback
-    library = next(pathlib.Path(mujoco.__file__).parent.glob("libmujoco.so*"), None)
-    if library is None:
-        return fallback
-    dll = ctypes.PyDLL(str(library))
-    pointers = ctypes.c_void_p(model._address), ctypes.c_void_p(data._address)
-    calls = []
-    for function in (dll.mj_step1, dll.mj_step2):
-        function.argtypes, function.restype = (ctypes.c_void_p, ctypes.c_void_p), None
-        calls.append(partial(function, *pointers))
-    return tuple(calls)
+    return LIBRARY is not None and (contacts_off or (model.npair == 0 and not collide.any()))
+
+
+@njit("void(f8[::1], f8[::1], f8[::1], f8[::1])", cache=True)
+def apply_at_site(force, site, com, xfrc):
+    """The force (N, (3,)) at the `site` point as the wrench `xfrc` (6,) at the body's centre
+    of mass `com`: the force and the torque (site - com) x force."""
+    fx, fy, fz = force[0], force[1], force[2]
+    lx, ly, lz = site[0] - com[0], site[1] - com[1], site[2] - com[2]
+    xfrc[0], xfrc[1], xfrc[2] = fx, fy, fz
+    xfrc[3], xfrc[4], xfrc[5] = ly * fz - lz * fy, lz * fx - lx * fz, lx * fy - ly * fx
+
+
+LIBRARY = next(pathlib.Path(mujoco.__file__).parent.glob("libmujoco.so*"), None)
+"""The MuJoCo library the bindings load, which `advance` calls (None: not found)."""
+if LIBRARY is not None:
+    # the same file the bindings loaded: its symbols for the kernels, resolved by name, so that
+    # numba's cache keeps no address of this process
+    llvmlite.binding.load_library_permanently(str(LIBRARY))
+    _mj_step1 = types.ExternalFunction("mj_step1", types.void(types.intp, types.intp))
+    _mj_step2 = types.ExternalFunction("mj_step2", types.void(types.intp, types.intp))
+
+    @njit("void(i8, i8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1])",
+          cache=True)  # fmt: skip
+    def advance(model, data, ctrl, lead, q_target, qd_target, force, site, com, xfrc):
+        """One `Plant.step` of (model, data) (their addresses, `_direct` models only): the
+        servos' ctrl (7,) from the targets and `lead` (kv / kp), mj_step1, the person's
+        `force` at the `site` (`apply_at_site`), mj_step2."""
+        for i in range(ctrl.shape[0]):
+            ctrl[i] = q_target[i] + lead[i] * qd_target[i]
+        _mj_step1(model, data)
+        apply_at_site(force, site, com, xfrc)
+        _mj_step2(model, data)
 
 
 class Plant:
@@ -90,8 +108,8 @@ class Plant:
         m.opt.timestep = DT
         self.data = mujoco.MjData(m)
         joints = [m.joint(name) for name in JOINT_NAMES]
-        self._qpos = _index([j.qposadr[0] for j in joints])
-        self._dof = _index([j.dofadr[0] for j in joints])
+        self._qpos = _consecutive(model_path, "joint positions", [j.qposadr[0] for j in joints])
+        self._dof = _consecutive(model_path, "joint velocities", [j.dofadr[0] for j in joints])
         actuators = []
         for j in joints:
             found = np.flatnonzero(
@@ -100,7 +118,7 @@ class Plant:
             if len(found) != 1:
                 raise ModelError(f"{model_path}: joint {j.name} needs exactly one actuator")
             actuators.append(found[0])
-        self._act = _index(actuators)
+        self._act = _consecutive(model_path, "joint actuators", actuators)
         self.kp = m.actuator_gainprm[self._act, 0].copy()
         """Servo position gains (N m/rad), from the actuators."""
         self.kv = -m.actuator_biasprm[self._act, 2].copy()
@@ -117,7 +135,17 @@ class Plant:
         self.person_force = np.zeros(3)
         """Force the person applies at the `ee` site (N, world axes), held until changed."""
         self.sensor = ForceSensor(sensor)
-        self._step1, self._step2 = _step_calls(m, self.data)
+        self.direct = _direct(m)
+        """Whether each step is one `advance` kernel call (else through the bindings)."""
+        self.advance_args = (m._address, self.data._address, self.data.ctrl[self._act], self._lead)
+        """The first arguments of `advance` for this plant (`direct` ones): the model's and the
+        data's addresses, the actuators' ctrl (a view) and the servo lead."""
+        self.site_args = self._site_xpos, self._body_com, self._body_xfrc
+        """The `site`, `com` and `xfrc` arguments of `advance` (views of MjData's rows)."""
+        self.joint_qpos = self.data.qpos[self._qpos]
+        """The joints' positions (rad, (7,)): a view of MjData's, live."""
+        self.joint_qvel = self.data.qvel[self._dof]
+        """The joints' velocities (rad/s, (7,)): a view of MjData's, live."""
         self.reset(np.zeros(7))
 
     def reset(self, q: np.ndarray) -> None:
@@ -130,36 +158,26 @@ class Plant:
         mujoco.mj_forward(self.model, self.data)
 
     def set_sensor(self, sensor: SensorParams) -> None:
-        """Measure through a new sensor model of `sensor`, at rest until it advances."""
-        self.sensor = ForceSensor(sensor)
+        """Measure through the sensor model of `sensor` from now on, at rest until it
+        advances (the same `ForceSensor`, whose arrays the compiled steps hold)."""
+        self.sensor.configure(sensor)
 
     def set_person_force(self, force: np.ndarray) -> None:
         """Set the person's force (N, (3,), world axes) acting from the next step on."""
         self.person_force[:] = force
 
-    def measure_force(self) -> np.ndarray:
-        """One sensor sample of the person's (external) force (N, (3,))."""
-        return self.sensor.measure(self.person_force)
-
     def step(self, q_target: np.ndarray, qd_target: np.ndarray) -> None:
         """Advance DT with servo targets `q_target` (rad) and `qd_target` (rad/s), (7,) each."""
+        if self.direct:
+            targets = (np.require(v, float, ("C", "W")) for v in (q_target, qd_target))
+            # (numba types a kernel's call as one of no arguments)
+            forces = self.person_force, *self.site_args
+            advance(*self.advance_args, *targets, *forces)  # type: ignore[call-arg]
+            return
         self.data.ctrl[self._act] = q_target + self._lead * qd_target
-        self._step1()
-        # force at the site: torque about the body's COM is lever x f (floats: np.cross on
-        # 3-vectors costs more than the whole mj_step)
-        fx, fy, fz = self.person_force.tolist()
-        sx, sy, sz = self._site_xpos.tolist()
-        cx, cy, cz = self._body_com.tolist()
-        lx, ly, lz = sx - cx, sy - cy, sz - cz
-        self._body_xfrc[:] = (
-            fx,
-            fy,
-            fz,
-            ly * fz - lz * fy,
-            lz * fx - lx * fz,
-            lx * fy - ly * fx,
-        )
-        self._step2()
+        mujoco.mj_step1(self.model, self.data)
+        apply_at_site(self.person_force, self._site_xpos, self._body_com, self._body_xfrc)
+        mujoco.mj_step2(self.model, self.data)
 
     @property
     def q(self) -> np.ndarray:

@@ -2,20 +2,87 @@
 reflex, one implementation of the robot seam (`robot.seam.Arm`).
 
 Order per 1 ms control step: `apply_person_force(f)`; `s = sense()`; `v = law(s.x, s.f)`;
-`command(v)`.
+`command(v)`. `sense` and `command` are each one compiled kernel (`sense`, `command`), which a
+compiled loop step can call in turn (app/loop/compiled.py) on `sense_args` and `command_args`.
 """
 
 import math
 
 import numpy as np
+from numba import njit
 
+from controller.params import DT
+from robot import interface, plant, safety, sensor
 from robot.interface import CartesianVelocityInterface
-from robot.kinematics import Kinematics
+from robot.kernels import sources_digest
+from robot.kinematics import Kinematics, chain_kinematics
 from robot.model import HOME_Q, resolve_model
 from robot.params import InterfaceParams, ReflexParams, SensorParams
 from robot.plant import Plant
-from robot.safety import Reflex
+from robot.safety import OK, Reflex
 from robot.seam import RobotState
+
+SENSE = (
+    "b1(f8[::1], f8[::1], f8[:, :, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1],"
+    " f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], i8[::1],"
+    " f8[::1], f8[::1], f8[::1], f8[::1])"
+)
+COMMAND = (
+    "b1(f8[::1], f8[::1], f8[:, :, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[:, ::1],"
+    " f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1],"
+    " f8[::1], f8[:, ::1], f8[::1], f8, i8, i8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1],"
+    " f8[::1])"
+)
+
+
+def _kernels(salt: int):
+    """`sense` and `command`, keyed on the kernels they compile in (robot/kernels.py)."""
+
+    def sense(qpos, qvel, chain_rotation, chain_translation, x, rotation, jacobian, xd, q, qd,
+              force, filtered, bias, constants, walk, noise, cursors, drift, f, limits,
+              reflex):  # fmt: skip
+        """`Robot.sense`: q and qd from the plant's qpos and qvel, x and xd from the kinematics
+        at q (`chain_kinematics`), f the sensor's reading of the person's `force`
+        (`robot.sensor.measure` on filtered to drift), the reflex's check of f and xd
+        (`robot.safety.check`); returns ok."""
+        assert salt
+        q[:] = qpos
+        qd[:] = qvel
+        chain_kinematics(q, chain_rotation, chain_translation, x, rotation, jacobian)
+        for i in range(3):
+            xd[i] = 0.0
+            for j in range(q.shape[0]):
+                xd[i] += jacobian[i, j] * qd[j]
+        sensor.measure(force, filtered, bias, constants, walk, noise, cursors, drift, f)
+        return safety.check(f, xd, limits, reflex)
+
+    def command(v, reflex, chain_rotation, chain_translation, position, rotation, jacobian,
+                reference, scratch, error, limits, gains, bounds, state, q_target, qd_target,
+                factor, twist, dt, model, data, ctrl, lead, force, site, com, xfrc):  # fmt: skip
+        """`Robot.command`: the interface's step toward `v` (`robot.interface.advance`, from
+        chain_rotation to dt) while the `reflex` is ok, else a hold, then the plant's step to
+        the joint targets (`robot.plant.advance`, from model on); returns whether v was
+        invalid."""
+        assert salt
+        invalid = False
+        if reflex[OK] != 0.0:
+            invalid = interface.advance(
+                v, chain_rotation, chain_translation, position, rotation, jacobian, reference,
+                scratch, error, limits, gains, bounds, state, q_target, qd_target, factor, twist,
+                dt,
+            )  # fmt: skip
+        else:
+            qd_target[:] = 0.0
+            state[:, :] = 0.0
+        plant.advance(model, data, ctrl, lead, q_target, qd_target, force, site, com, xfrc)
+        return invalid
+
+    return njit(SENSE, cache=True)(sense), njit(COMMAND, cache=True)(command)
+
+
+sense, command = _kernels(sources_digest(
+    "robot.kinematics", "robot.sensor", "robot.safety", "robot.interface", "robot.plant"
+))  # fmt: skip
 
 
 class Robot:
@@ -39,6 +106,36 @@ class Robot:
         self.ee_home = self.kinematics.position.copy()
         """`ee` position at HOME_Q (m, (3,))."""
         self._zero = np.zeros(7)
+        self.measured = RobotState(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(7),
+                                   np.zeros(7), True, "")  # fmt: skip
+        """The last `sense` kernel's measurements, in place (its ok and message unused)."""
+        p, s, m = self.plant, self.plant.sensor, self.measured
+        self.sense_args = (
+            p.joint_qpos,
+            p.joint_qvel,
+            *self.kinematics.chain,
+            m.x,
+            np.zeros((3, 3)),
+            np.zeros((6, 7)),
+            m.xd,
+            m.q,
+            m.qd,
+            p.person_force,
+            s.state,
+            s.bias,
+            s.constants,
+            s.walk,
+            s.noise,
+            s.cursors,
+            s.drift,
+            m.f,
+            self.reflex.limits,
+            self.reflex.state,
+        )
+        """The arguments of the `sense` kernel for this robot."""
+        self.command_args = (self.reflex.state, *self.interface.advance_args, DT,
+                             *p.advance_args, p.person_force, *p.site_args)  # fmt: skip
+        """The arguments of the `command` kernel after `v`, for this robot (`plant.direct`)."""
         self.reset()
 
     def reset(self, q: np.ndarray = HOME_Q) -> None:
@@ -64,24 +161,23 @@ class Robot:
 
     def sense(self) -> RobotState:
         """Measure once per step (advances the force sensor) and run the reflex check."""
-        q = self.plant.q
-        qd = self.plant.qd
-        kin = self.kinematics
-        kin.update(q)
-        xd = kin.linear_jacobian @ qd  # matmul keeps the GIL; dot's BLAS call drops it
-        f = self.plant.measure_force()
-        ok = self.reflex.check(f, xd)
-        return RobotState(kin.position.copy(), xd, f, q, qd, ok, self.reflex.message)
+        self.plant.sensor.prepare()
+        ok = sense(*self.sense_args)
+        m = self.measured
+        return RobotState(m.x.copy(), m.xd.copy(), m.f.copy(), m.q.copy(), m.qd.copy(), ok,
+                          self.reflex.message)  # fmt: skip
 
     def command(self, v: np.ndarray) -> None:
         """Apply the desired EE linear velocity (m/s, (3,)) for one 1 ms plant step; in the
         error state the robot holds its joint target at zero velocity instead."""
-        if self.reflex.ok:
-            q_target, qd_target = self.interface.step(v)
+        v = np.ascontiguousarray(v, dtype=float)
+        if self.plant.direct:
+            self.interface.invalid_input = command(v, *self.command_args)
+        elif self.reflex.ok:
+            self.plant.step(*self.interface.step(v))
         else:
             self.interface.hold()
-            q_target, qd_target = self.interface.q_target, self.interface.qd_target
-        self.plant.step(q_target, qd_target)
+            self.plant.step(self.interface.q_target, self.interface.qd_target)
 
     def recover(self) -> None:
         """Leave the error state; the interface restarts at rest from the measured q, still

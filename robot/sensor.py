@@ -5,6 +5,7 @@ walk, Gaussian noise, and the real arm's dead-band (docs/robot.md cites the figu
 import math
 
 import numpy as np
+from numba import njit
 
 from controller.params import DT
 from robot.params import SensorParams
@@ -13,12 +14,49 @@ NOISE_BLOCK = 1000
 """Samples of noise drawn at once (one second at 1 kHz)."""
 
 
-def apply_deadband(force: np.ndarray, deadband: float) -> np.ndarray:
+@njit("f8[::1](f8[::1], f8)", cache=True)
+def apply_deadband(force, deadband):
     """Zero `force` ((3,), N) in place when its norm is below `deadband` (N); returns it. The
     one dead-band of the real arm's path (`robot.franka.person_force`) and of the model."""
-    if math.sqrt(float(force @ force)) < deadband:
+    if math.sqrt(force[0] * force[0] + force[1] * force[1] + force[2] * force[2]) < deadband:
         force[:] = 0.0
     return force
+
+
+# Slots of a sensor's constants, and of its cursors into the blocks.
+ALPHA, NOISE_STD, DEADBAND, DRIFTS = range(4)
+NEXT_WALK, NEXT_NOISE = range(2)
+
+
+@njit(
+    "void(f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], i8[::1], f8[::1], f8[::1])",
+    cache=True,
+)
+def measure(force, state, bias, constants, walk, noise, cursors, drift, reading):
+    """One sample of `ForceSensor`'s model with the true external force (N, (3,)) into
+    `reading` ((3,)); the filter `state`, the walk's last value `drift` and the `cursors`
+    advance. The walk and noise blocks must not be used up (`ForceSensor.prepare`)."""
+    alpha = constants[ALPHA]
+    for i in range(3):
+        if alpha == 1.0:
+            state[i] = force[i]
+        else:
+            state[i] += alpha * (force[i] - state[i])
+        reading[i] = state[i] + bias[i]
+    if constants[DRIFTS] != 0.0:
+        row = walk[cursors[NEXT_WALK]]
+        cursors[NEXT_WALK] += 1
+        for i in range(3):
+            drift[i] = row[i]
+            reading[i] += row[i]
+    noise_std = constants[NOISE_STD]
+    if noise_std > 0.0:
+        row = noise[cursors[NEXT_NOISE]]
+        cursors[NEXT_NOISE] += 1
+        for i in range(3):
+            reading[i] += noise_std * row[i]
+    if constants[DEADBAND] > 0.0:
+        apply_deadband(reading, constants[DEADBAND])
 
 
 class ForceSensor:
@@ -26,64 +64,66 @@ class ForceSensor:
     (exact discretisation of a first-order lag under zero-order hold); a bias random walk
     d_k = d_{k-1} + drift sqrt(DT) w_k from d_0 = 0 (w_k standard normal per axis, a Wiener
     process sampled exactly); reading = y + bias + d + noise, zero when its norm is below
-    `deadband`.
+    `deadband`. Each sample is one `measure` kernel call; the random draws come a second at a
+    time from numpy's generators (`prepare`), each a stream of its own.
     """
 
     def __init__(self, params: SensorParams = SensorParams()) -> None:  # noqa: B008 (frozen, immutable)
+        self.constants = np.zeros(4)
+        """The `measure` kernel's constants (ALPHA, NOISE_STD, DEADBAND, DRIFTS)."""
+        self.bias = np.zeros(3)
+        self.state = np.zeros(3)
+        """The low-pass's output (N, (3,))."""
+        self.walk = np.zeros((NOISE_BLOCK, 3))
+        """A second of the bias random walk (N), from the cursor NEXT_WALK on."""
+        self.noise = np.zeros((NOISE_BLOCK, 3))
+        """A second of standard normal noise, from the cursor NEXT_NOISE on."""
+        self.cursors = np.zeros(2, dtype=np.int64)
+        self.drift = np.zeros(3)
+        """The bias random walk's value at the last reading (N, (3,))."""
+        self.configure(params)
+
+    def configure(self, params: SensorParams) -> None:
+        """The model of `params` from now on, reset; the arrays stay the same objects."""
         self.params = params
-        self._alpha = (
+        alpha = (
             1.0
             if params.bandwidth_hz is None
             else 1.0 - math.exp(-2.0 * math.pi * params.bandwidth_hz * DT)
         )
-        self._bias = np.array(params.bias, dtype=float)
-        self._state = np.zeros(3)
+        drifts = 1.0 if params.drift > 0.0 else 0.0
+        self.constants[:] = alpha, params.noise_std, params.deadband, drifts
+        self.bias[:] = params.bias
         self._step = params.drift * math.sqrt(DT)
         self.reset()
 
     def reset(self) -> None:
         """Filter at rest (zero force), drift back to zero, generators re-seeded."""
-        self._state[:] = 0.0
+        self.state[:] = 0.0
         seeds = np.random.SeedSequence(self.params.seed)
         self._rng = np.random.default_rng(seeds)
         # the drift's own stream: the noise's stays the same whatever the drift
         self._drift_rng = np.random.default_rng(seeds.spawn(1)[0])
-        self._noise = np.empty((0, 3))
-        self._walk = np.empty((0, 3))
-        self._drift = np.zeros(3)
-        self._next = self._next_walk = 0
+        self.drift[:] = 0.0
+        self.cursors[:] = NOISE_BLOCK  # drawn at the first `prepare`
 
-    @property
-    def drift(self) -> np.ndarray:
-        """The bias random walk's value at the last reading (N, (3,))."""
-        return self._drift
+    def prepare(self) -> None:
+        """Draw the next second of the walk or of the noise once the last is used up (before
+        each `measure` call): one draw a second, not one per sample, since each releases the
+        GIL (robot/plant.py); the same streams as one draw of 3 per sample."""
+        p = self.params
+        if p.drift > 0.0 and self.cursors[NEXT_WALK] == NOISE_BLOCK:
+            steps = self._drift_rng.standard_normal((NOISE_BLOCK, 3)) * self._step
+            self.walk[:] = self.drift + np.cumsum(steps, axis=0)
+            self.cursors[NEXT_WALK] = 0
+        if p.noise_std > 0.0 and self.cursors[NEXT_NOISE] == NOISE_BLOCK:
+            self.noise[:] = self._rng.standard_normal((NOISE_BLOCK, 3))
+            self.cursors[NEXT_NOISE] = 0
 
     def measure(self, force: np.ndarray) -> np.ndarray:
         """Advance one sample with the true external force (N, (3,)); return a new reading."""
-        state = self._state
-        if self._alpha == 1.0:
-            state[:] = force
-        else:
-            state += self._alpha * (force - state)
-        reading = state + self._bias
-        p = self.params
-        if p.drift > 0.0:
-            if self._next_walk == len(self._walk):
-                # a second of the walk at once, as the noise below
-                steps = self._drift_rng.standard_normal((NOISE_BLOCK, 3)) * self._step
-                self._walk = self._drift + np.cumsum(steps, axis=0)
-                self._next_walk = 0
-            self._drift = self._walk[self._next_walk]
-            self._next_walk += 1
-            reading += self._drift
-        if p.noise_std > 0.0:
-            if self._next == len(self._noise):
-                # drawn in blocks: each draw releases the GIL (robot/plant.py); the same stream
-                # as one draw of 3 per sample
-                self._noise = self._rng.standard_normal((NOISE_BLOCK, 3))
-                self._next = 0
-            reading += p.noise_std * self._noise[self._next]
-            self._next += 1
-        if p.deadband > 0.0:
-            apply_deadband(reading, p.deadband)
+        self.prepare()
+        reading = np.empty(3)
+        measure(np.ascontiguousarray(force, dtype=float), self.state, self.bias, self.constants,
+                self.walk, self.noise, self.cursors, self.drift, reading)  # fmt: skip
         return reading

@@ -28,15 +28,15 @@ def assert_finite_everywhere(station: Station) -> None:
 
 
 @pytest.mark.parametrize("mode", ["standalone", "shared", "impedance"])
-def test_a_nan_from_the_force_sensor_stops_the_robot_and_recover_restarts_it(mode, monkeypatch):
+def test_a_nan_from_the_force_sensor_stops_the_robot_and_recover_restarts_it(mode):
     station = Station(Robot(), mode)
     push_along(station, 300)
     plant = station.robot.plant
-    monkeypatch.setattr(plant, "measure_force", lambda: NAN3.copy())
+    plant.sensor.bias[:] = NAN3  # a fault of the sensor: every reading non-finite
     push_along(station, 50)
     assert not station.state.safety_ok
     assert "non-finite force" in station.state.safety_message
-    monkeypatch.undo()
+    plant.sensor.bias[:] = 0.0
     for _ in range(500):  # still tripped: the robot holds and the law comes to rest
         station.step(np.zeros(3))
         assert_finite_everywhere(station)
@@ -70,18 +70,18 @@ def test_pushing_into_full_stretch_stays_finite_and_inside_the_joint_limits():
     assert_finite_everywhere(station)
 
 
-def test_the_live_session_says_why_it_stopped_and_recovers(monkeypatch):
+def test_the_live_session_says_why_it_stopped_and_recovers():
     recorder = Recorder(None)
     manager = SessionManager(cap=1, recorder=recorder)
     session = manager.create("headless")
     try:
         plant = session.station.robot.plant
-        monkeypatch.setattr(plant, "measure_force", lambda: NAN3.copy())
+        plant.sensor.bias[:] = NAN3  # a fault of the sensor: every reading non-finite
         wait_until(lambda: not session.snapshot().safety_ok, 30.0, "the reflex to stop it")
         snap = session.snapshot()
         assert not snap.safety_ok and "non-finite force" in snap.safety_message
         assert np.all(np.isfinite(snap.v_s))
-        monkeypatch.undo()
+        plant.sensor.bias[:] = 0.0
         session.recover()
         assert session.snapshot().safety_ok
         x0 = session.snapshot().x

@@ -1,7 +1,6 @@
 """Plant conventions (servo PD with feedforward, the person's force at the `ee` point) and the
 force sensor model."""
 
-import functools
 import math
 
 import mujoco
@@ -11,7 +10,7 @@ import pytest
 from controller.params import DT
 from robot.model import BUNDLED_PATH, HOME_Q
 from robot.params import FORCE_DEADBAND, FR3_SENSOR, SENSORS, FrankaParams, SensorParams
-from robot.plant import Plant, _step_calls
+from robot.plant import Plant, _direct
 from robot.sensor import NOISE_BLOCK, ForceSensor, apply_deadband
 
 
@@ -166,26 +165,23 @@ def test_a_steady_push_deflects_the_ee_along_the_force(plant):
     mujoco.mj_forward(m, d)
     shift = d.site_xpos[site] - start
     assert shift[1] > 0 and abs(shift[1]) > 3 * max(abs(shift[0]), abs(shift[2]))
-    np.testing.assert_allclose(plant.measure_force(), [0.0, 40.0, 0.0])
+    np.testing.assert_allclose(plant.sensor.measure(plant.person_force), [0.0, 40.0, 0.0])
 
 
 def test_a_model_that_can_make_contacts_steps_through_the_bindings():
     xml = """<mujoco><worldbody><geom type="plane" size="1 1 .1"/>
       <body pos="0 0 .2"><freejoint/><geom size=".1"/></body></worldbody></mujoco>"""
     model = mujoco.MjModel.from_xml_string(xml)
-    data = mujoco.MjData(model)
-    step1, step2 = _step_calls(model, data)
-    assert (step1.func, step2.func) == (mujoco.mj_step1, mujoco.mj_step2)
+    assert not _direct(model)
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
-    assert _step_calls(model, data)[0].func is not mujoco.mj_step1
+    assert _direct(model)
 
 
-def test_direct_step_calls_integrate_exactly_as_the_bindings(plant):
+def test_the_compiled_step_integrates_exactly_as_the_bindings(plant):
+    assert plant.direct
     other = Plant(BUNDLED_PATH)
     other.reset(HOME_Q)
-    other._step1, other._step2 = (
-        functools.partial(f, other.model, other.data) for f in (mujoco.mj_step1, mujoco.mj_step2)
-    )
+    other.direct = False
     q = HOME_Q + 0.05
     for p in (plant, other):
         p.set_person_force(np.array([3.0, -2.0, 1.0]))
