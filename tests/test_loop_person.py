@@ -4,6 +4,7 @@ and its switch, and closed loop through the real plant."""
 from __future__ import annotations
 
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -11,13 +12,55 @@ import pytest
 from app.loop.person import Person, PersonParams, default_person, min_jerk, non_dominant
 from app.loop.station import Station
 from app.study.trials import thread_robot
-from controller import Circle, LawParams
+from controller import Circle, LawParams, Polyline
 from controller.params import ParameterError
 
 PATH = Circle((0.5, 0.0, 0.5), 0.05, clockwise=True)
 START = PATH.point(0.0)
 ZERO = np.zeros(3)
 QUIET = dict(tremor=0.0, aim_noise=0.0, speed_noise=0.0)
+
+REFERENCE = pathlib.Path(__file__).parent / "reference" / "person.npz"
+"""Every 100th force (N) and hand (m) of each of REFERENCE_PEOPLE over `reference_trace`, as
+the pure-Python Person of commit 8369449 gave them (before its per-step part was compiled)."""
+HEXAGON = Polyline([PATH.point(k / 6) for k in range(6)], closed=True)
+REFERENCE_PEOPLE = {
+    "typical": (PersonParams(), PATH, 11),
+    "non-dominant": (non_dominant(PersonParams(), 0.5), PATH, 12),
+    "timid with a ceiling": (PersonParams(timidity=0.6, force_ceiling=3.0), PATH, 13),
+    "typical on a polyline": (PersonParams(), HEXAGON, 14),
+}
+"""(params, path, seed) of each person of the stored reference."""
+
+
+def reference_trace(seconds: float = 20.0):
+    """Times (s), EE positions (m) and velocities (m/s) of an EE going round PATH at a pace
+    that swings from stopped to twice a person's (so a timid person surges and lets go), on a
+    radius and a height that wobble; scalar libm only, so the trace is the same on any machine
+    with the same libm."""
+    n = round(seconds * 1000)
+    t = [k * 0.001 for k in range(n)]
+    phase, xs = 0.0, []
+    for tk in t:
+        phase += 0.001 * 0.09 * max(0.0, 1.0 + 1.2 * math.sin(2 * math.pi * tk / 7.0))
+        r = 0.05 * (1.0 + 0.06 * math.sin(2 * math.pi * tk / 3.1))
+        th = -phase / PATH.radius
+        xs.append((0.5 + r * math.cos(th), r * math.sin(th), 0.5 + 0.002 * math.sin(tk * 2.7)))
+    x = np.array(xs)
+    xd = np.zeros_like(x)
+    xd[1:] = (x[1:] - x[:-1]) / 0.001
+    return t, x, xd
+
+
+def recorded(person: Person, every: int = 100):
+    """Every `every`-th force (N) and hand (m) of `person` over `reference_trace`."""
+    forces, hands = [], []
+    for k, (t, x, xd) in enumerate(zip(*reference_trace(), strict=True)):
+        f = person.force(t, x, xd)
+        if k % every == 0:
+            forces.append(f)
+            hands.append(person.hand.copy())
+    return np.array(forces), np.array(hands)
 
 
 def forces(person: Person, seconds: float, x=START, xd=ZERO, t0: float = 0.0) -> np.ndarray:
@@ -216,3 +259,12 @@ def test_a_force_ceiling_caps_the_push_and_rises_with_the_surges():
     f = np.linalg.norm(forces(person, 2.0), axis=1)
     assert person._ceiling == pytest.approx(2.0 * person._drive / 0.5)
     assert f.max() == pytest.approx(person._ceiling, rel=1e-6) and person._ceiling > 2.0
+
+
+@pytest.mark.parametrize("name", list(REFERENCE_PEOPLE))
+def test_forces_and_hands_are_those_of_the_stored_reference(name):
+    params, path, seed = REFERENCE_PEOPLE[name]
+    forces, hands = recorded(Person(params, path, seed))
+    stored = np.load(REFERENCE)
+    np.testing.assert_allclose(forces, stored[f"{name}: force"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(hands, stored[f"{name}: hand"], rtol=1e-12, atol=1e-12)
