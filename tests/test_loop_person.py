@@ -186,11 +186,11 @@ def test_a_timid_person_lets_go_when_the_robot_feels_too_fast():
     timid = PersonParams(**QUIET, timidity=0.8)
     person = Person(timid, PATH, seed=0)
     forces(person, 2.0)  # stalled: surges
-    surged = person._drive
+    surged = person.drive
     fast = 3.0 * timid.speed * PATH.tangent(0.0)
     forces(person, 0.5, xd=fast, t0=2.0)
-    assert person._drive < surged
-    assert person._drive >= 1.0 - timid.timidity
+    assert person.drive < surged
+    assert person.drive >= 1.0 - timid.timidity
 
 
 def test_across_loops_it_accommodates_to_the_loop_the_robot_made():
@@ -257,8 +257,8 @@ def test_a_force_ceiling_caps_the_push_and_rises_with_the_surges():
     assert free.max() > 2.0 * f.max()
     person = Person(timid.replace(surge_gain=0.7), PATH, seed=0)
     f = np.linalg.norm(forces(person, 2.0), axis=1)
-    assert person._ceiling == pytest.approx(2.0 * person._drive / 0.5)
-    assert f.max() == pytest.approx(person._ceiling, rel=1e-6) and person._ceiling > 2.0
+    assert person.ceiling == pytest.approx(2.0 * person.drive / 0.5)
+    assert f.max() == pytest.approx(person.ceiling, rel=1e-6) and person.ceiling > 2.0
 
 
 @pytest.mark.parametrize("name", list(REFERENCE_PEOPLE))

@@ -61,10 +61,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from app.loop.trial import HANDS
 from controller.params import DT, ParameterError, RangedParams, ranged
-from controller.paths import Path
+from controller.paths import TWO_PI, Circle, Path
 
 _TREMOR_BANDWIDTH_HZ = 2.0
 _NOISE_BLOCK = 1024
@@ -133,44 +134,263 @@ def _tremor_coefficients(std: float, hz: float, dt: float) -> tuple[float, float
     return a1, a2, std / math.sqrt(variance_per_unit)
 
 
-def min_jerk(tau: float) -> tuple[float, float]:
-    """Position and rate (per unit duration) of the minimum-jerk profile at tau in [0, 1]
-    (Flash and Hogan 1985): 10 tau^3 - 15 tau^4 + 6 tau^5, and its derivative."""
+# The per-step part of `Person.force`, compiled by numba: `see_and_watch` and `hand_and_push`,
+# and `person_step`, both in one call on a `Circle`. The signatures are given, so the kernels
+# compile (or load from numba's cache in app/loop/__pycache__) when this module is imported, never
+# at a first step inside the 1 kHz loop; a kernel reads nothing of another module but 2 pi, as
+# app/loop/compiled.py says why. The kernels give the forces of the pure-Python statement they
+# replaced bit for bit (tests/test_loop_person.py holds that statement's forces): so they
+# square through libm's pow, as Python's `** 2` does, not x * x (`_min_jerk` says why), and
+# take planar distances with `_hypot`, not libm's hypot.
+
+# Slots of a person's constants (`Person._constants`), fixed for its life; CX to START_ANGLE
+# are its path's, a `Circle`'s (NaN on another path).
+(CX, CY, CZ, SIGN, START_ANGLE, CENTRE_X, CENTRE_Y, STIFFNESS, DAMPING, DURATION, TREMOR_A1,
+ TREMOR_A2, TREMOR_GAIN, SQUARE, CONSTANTS) = range(15)  # fmt: skip
+# Slots of its per-step state (`Person._state`): the steps taken, the EE seen at the last one
+# (m, (3,)), the origin of the submovements under way (m, (3,)) and how many there are, the
+# drive and the push's ceiling (N), the cursor into the noise block, the tremor filter's
+# (y_{k-1}, y_{k-2}) per axis, and the loop watch's (`see_and_watch`).
+K, SEEN, ORIGIN, MOVES, DRIVE, CEILING, NOISE_K, TREMOR = 0, 1, 4, 7, 8, 9, 10, 11
+(LOOP_S, LOOP_PROGRESS, LOOP_NEXT, LOOP_T, LOOP_RADIUS_SUM, LOOP_COUNT, LOOP_MEAN_RADIUS,
+ LOOP_DURATION, STATE) = range(17, 26)  # fmt: skip
+
+
+@njit("UniTuple(f8, 2)(f8, f8)", cache=True)
+def _min_jerk(tau, square):
+    """`min_jerk` with `square` = 2.0: a literal 2 would let LLVM fold the pow into x * x, which
+    differs from libm's pow (what Python's `** 2` calls) in the last bit for some x."""
     if tau >= 1.0:
         return 1.0, 0.0
     t2 = tau * tau
-    return t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2), 30.0 * t2 * (1.0 - tau) ** 2
+    return t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2), 30.0 * t2 * (1.0 - tau) ** square
+
+
+def min_jerk(tau: float) -> tuple[float, float]:
+    """Position and rate (per unit duration) of the minimum-jerk profile at tau in [0, 1]
+    (Flash and Hogan 1985): 10 tau^3 - 15 tau^4 + 6 tau^5, and its derivative."""
+    return _min_jerk(tau, 2.0)
+
+
+@njit(cache=True)
+def _exact_square(v):
+    """v^2 as hi + lo exactly (Dekker's product on Veltkamp's halves of v)."""
+    split = v * 134217729.0
+    hi = split - (split - v)
+    lo = v - hi
+    square = v * v
+    return square, hi * hi - square + 2.0 * hi * lo + lo * lo
+
+
+@njit("f8(f8, f8)", cache=True)
+def _hypot(x, y):
+    """sqrt(x^2 + y^2) as CPython's math.hypot computes it (the squares summed exactly in
+    double length, then one differential correction of the root: correctly rounded but for
+    rare cases), not as libm's hypot, which numba calls and which differs from it in the last
+    bit for some 0.5 % of inputs. Inputs below 2^-1022 (no distance here) are not rescaled."""
+    x, y = abs(x), abs(y)
+    if math.isinf(x) or math.isinf(y):
+        return math.inf
+    if math.isnan(x) or math.isnan(y):
+        return math.nan
+    biggest = max(x, y)
+    if biggest == 0.0:
+        return 0.0
+    scale = math.ldexp(1.0, -math.frexp(biggest)[1])
+    # total - 1 + (lost_squares + lost_sums): the sum of the scaled squares so far, as exact
+    # as CPython keeps it
+    total, lost_squares, lost_sums = 1.0, 0.0, 0.0
+    for v in (x * scale, y * scale):
+        hi, lo = _exact_square(v)
+        new_total = total + hi
+        lost_sums += (total - new_total) + hi
+        lost_squares += lo
+        total = new_total
+    root = math.sqrt(total - 1.0 + (lost_squares + lost_sums))
+    hi, lo = _exact_square(root)
+    new_total = total - hi
+    lost_sums += (total - new_total) - hi
+    lost_squares -= lo
+    remainder = new_total - 1.0 + (lost_squares + lost_sums)
+    return (root + remainder / (2.0 * root)) / scale
+
+
+@njit("b1(f8, f8[:], f8, f8[::1], f8[::1], f8[:, ::1])", cache=True)
+def see_and_watch(t, x, s_near, constants, state, seen):
+    """The step's sight and loop watch, at time t (s), the EE at x (m, (3,)) and at path
+    parameter s_near: x joins the delay ring `seen` ((n_seen + 1, 3), m), the EE seen `delay` s
+    ago (x itself in the first `delay` s) goes to state[SEEN:SEEN + 3], and the watch unwraps
+    s_near and sums the EE's planar distance from the person's centre. Returns True when this
+    step completes a loop; its mean distance (m) and duration (s) are then in
+    state[LOOP_MEAN_RADIUS] and state[LOOP_DURATION]."""
+    n = seen.shape[0]
+    k = int(state[K])
+    here = k % n
+    seen[here, 0], seen[here, 1], seen[here, 2] = x[0], x[1], x[2]
+    old = (k - (n - 1)) % n if k >= n - 1 else here
+    state[SEEN], state[SEEN + 1], state[SEEN + 2] = seen[old, 0], seen[old, 1], seen[old, 2]
+    state[K] = k + 1
+    ds = s_near - state[LOOP_S]
+    state[LOOP_S] = s_near
+    state[LOOP_PROGRESS] += ds - round(ds)
+    state[LOOP_RADIUS_SUM] += _hypot(x[0] - constants[CENTRE_X], x[1] - constants[CENTRE_Y])
+    state[LOOP_COUNT] += 1.0
+    if state[LOOP_PROGRESS] < state[LOOP_NEXT]:
+        return False
+    state[LOOP_NEXT] += 1.0
+    state[LOOP_MEAN_RADIUS] = state[LOOP_RADIUS_SUM] / state[LOOP_COUNT]
+    state[LOOP_DURATION] = t - state[LOOP_T]
+    state[LOOP_T] = t
+    state[LOOP_RADIUS_SUM] = state[LOOP_COUNT] = 0.0
+    return True
+
+
+@njit("void(f8, f8[:], f8[:], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1])",
+      cache=True)  # fmt: skip
+def hand_and_push(t, x, xd, constants, state, moves, noise, hand, force):
+    """The step's hand and force, at time t (s), the EE at x (m) moving at xd (m/s), (3,) each:
+    the hand, state[ORIGIN:ORIGIN + 3] plus every submovement's share (`moves`' first
+    state[MOVES] rows: start (s), dx, dy, dz (m)), into `hand` (m, (3,)), the finished
+    submovements folded into the origin; the push of the arm's spring and damper scaled by the
+    drive, held to the ceiling, plus the tremor of noise[state[NOISE_K]] (the cursor moves on),
+    into `force` (N, (3,)). The noise block must not be used up (`Person.plan_due`)."""
+    c = constants
+    duration = c[DURATION]
+    hx, hy, hz = state[ORIGIN], state[ORIGIN + 1], state[ORIGIN + 2]
+    vx = vy = vz = 0.0
+    count = int(state[MOVES])
+    done = 0
+    for i in range(count):
+        pos, rate = _min_jerk((t - moves[i, 0]) / duration, c[SQUARE])
+        if pos >= 1.0:
+            done += 1
+        hx += pos * moves[i, 1]
+        hy += pos * moves[i, 2]
+        hz += pos * moves[i, 3]
+        rate /= duration
+        vx += rate * moves[i, 1]
+        vy += rate * moves[i, 2]
+        vz += rate * moves[i, 3]
+    if done:  # fold finished submovements into the origin
+        fx = fy = fz = 0.0
+        for i in range(done):
+            fx += moves[i, 1]
+            fy += moves[i, 2]
+            fz += moves[i, 3]
+        state[ORIGIN] += fx
+        state[ORIGIN + 1] += fy
+        state[ORIGIN + 2] += fz
+        for i in range(count - done):
+            moves[i, :] = moves[i + done, :]
+        state[MOVES] = count - done
+    hand[0], hand[1], hand[2] = hx, hy, hz
+
+    cursor = int(state[NOISE_K])
+    if cursor >= noise.shape[0]:
+        raise IndexError("the noise block is used up: Person.force refills it")
+    state[NOISE_K] = cursor + 1
+    k, b, g = c[STIFFNESS], c[DAMPING], state[DRIVE]
+    push = (g * (k * (hx - x[0]) + b * (vx - xd[0])), g * (k * (hy - x[1]) + b * (vy - xd[1])),
+            g * (k * (hz - x[2]) + b * (vz - xd[2])))  # fmt: skip
+    square = c[SQUARE]
+    size = math.sqrt(push[0] ** square + push[1] ** square + push[2] ** square)
+    held = state[CEILING] / size if size > state[CEILING] else 1.0
+    a1, a2, gain = c[TREMOR_A1], c[TREMOR_A2], c[TREMOR_GAIN]
+    for i in range(3):
+        j = TREMOR + 2 * i
+        y = a1 * state[j] - a2 * state[j + 1] + gain * noise[cursor, i]
+        state[j + 1] = state[j]
+        state[j] = y
+        force[i] = held * push[i] + y
+
+
+@njit("b1(f8, f8[:], f8[:], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], "
+      "f8[::1])", cache=True)  # fmt: skip
+def person_step(t, x, xd, constants, state, seen, moves, noise, hand, force):
+    """One step of a person on a `Circle` when no plan is due (`Person.plan_due(t)` False): at
+    time t (s), the EE at x (m) moving at xd (m/s), (3,) each, `see_and_watch` with s_near in
+    closed form (as `Circle.nearest`), then `hand_and_push`, the hand into `hand` (m, (3,)) and
+    the force into `force` (N, (3,)). Returns True when this step completes a loop: then
+    `Person.after_step(True)`. `constants` to `hand` are `Person.compiled_step_args()`."""
+    c = constants
+    angle = math.atan2(x[1] - c[CY], x[0] - c[CX])
+    s_near = ((angle - c[START_ANGLE]) * c[SIGN] / TWO_PI) % 1.0
+    loop_done = see_and_watch(t, x, s_near, c, state, seen)
+    hand_and_push(t, x, xd, c, state, moves, noise, hand, force)
+    return loop_done
+
+
+class SubmovementOverflow(RuntimeError):
+    """More submovements under way than a person holds (`move_capacity`)."""
+
+
+def move_capacity(params: PersonParams) -> int:
+    """Rows of a person's submovements: plans are at least `replan_min` apart, and the step of
+    each folds every submovement `duration` old, so at most duration / replan_min + 1 are under
+    way after it and one more before its fold; one more for the rounding of
+    (t - start) / duration at exactly `duration`."""
+    return math.ceil(params.duration / params.replan_min) + 3
 
 
 class Person:
-    """One hand of a simulated person tracing `path`; deterministic given `seed`."""
+    """One hand of a simulated person tracing `path`; deterministic given `seed`.
+
+    Its per-step state is in preallocated arrays, the same for the person's life (`reset`
+    refills them), which the kernels above step: `_constants` and `_state` by the slots above,
+    `_seen` the delay ring, `_moves` the submovements under way, `_noise` the tremor's noise
+    block, `hand`. The plans (`_plan`), the accommodation (`_accommodate`) and the noise block's
+    refills stay in Python: they draw from the person's numpy random stream, in its order.
+    """
 
     def __init__(self, params: PersonParams, path: Path, seed: int, dt: float = DT) -> None:
         """`dt` (s) is the period at which `force` will be called."""
         self.params = params
         self.path = path
         self.seed = int(seed)
-        self._n_seen = round(params.delay / dt)
         self._length = 2.0 * math.pi * path.characteristic_size
         samples = np.array([path.point(s) for s in np.linspace(0.0, 1.0, 64, endpoint=False)])
         self._centre = samples.mean(axis=0)
         """Centre about which the person scales their copy of the path (the circle's), m."""
-        self._tremor = _tremor_coefficients(params.tremor, params.tremor_hz, dt)
+        self._circle = isinstance(path, Circle)
+        constants = np.full(CONSTANTS, math.nan)
+        if isinstance(path, Circle):
+            constants[[CX, CY, CZ]] = path.center
+            constants[[SIGN, START_ANGLE]] = (-1.0 if path.clockwise else 1.0, path.start_angle)
+        constants[[CENTRE_X, CENTRE_Y]] = self._centre[:2]
+        constants[[STIFFNESS, DAMPING, DURATION]] = (params.stiffness, params.damping,
+                                                     params.duration)  # fmt: skip
+        constants[[TREMOR_A1, TREMOR_A2, TREMOR_GAIN]] = _tremor_coefficients(
+            params.tremor, params.tremor_hz, dt
+        )
+        constants[SQUARE] = 2.0
+        self._constants = constants
+        self._state = np.zeros(STATE)
+        self._seen = np.zeros((round(params.delay / dt) + 1, 3))
+        self._moves = np.zeros((move_capacity(params), 4))
+        self._noise = np.zeros((_NOISE_BLOCK, 3))
         self.hand = np.zeros(3)
         """The hand (the arm's equilibrium point) after the last `force` call, m."""
+        self._step_args = (constants, self._state, self._seen, self._moves, self._noise,
+                           self.hand)  # fmt: skip
         self.reset()
+
+    @property
+    def drive(self) -> float:
+        """The drive g now (1 for a confident person)."""
+        return float(self._state[DRIVE])
+
+    @property
+    def ceiling(self) -> float:
+        """The push's largest norm now (N): `force_ceiling` scaled by the drive's surges (inf
+        without a ceiling)."""
+        return float(self._state[CEILING])
 
     def reset(self) -> None:
         """Back to the start of a trial: the hand on the forearm at rest, the random stream
         re-seeded, the traits as given."""
         p = self.params
         self._rng = np.random.default_rng(self.seed)
-        self._seen: list[tuple[float, float, float]] = []
-        self._k = 0
         self._next_plan = 0.0
-        self._moves: list[tuple[float, float, float, float]] = []
-        """Submovements under way: (start s, dx, dy, dz) m, each `duration` long."""
-        self._origin = (0.0, 0.0, 0.0)
         self._end = (0.0, 0.0, 0.0)
         """Where the hand will be once every submovement under way is done, m."""
         self._phase = 0.0
@@ -182,98 +402,81 @@ class Person:
         """Offset (m) of the hand's targets outward from the person's own copy of the path."""
         self._radius_scale = 1.0 + p.radius_bias
         self._speed = p.speed
-        self._drive = 1.0 - p.timidity
-        self._ceiling = math.inf if p.force_ceiling is None else p.force_ceiling
-        """The push's largest norm now (N): `force_ceiling` scaled by the drive's surges."""
         self._stalled = False
         """The robot felt stopped at the last plan too (a surge needs two in a row)."""
-        self._tremor_state = [0.0] * 6
-        self._noise = self._rng.standard_normal((_NOISE_BLOCK, 3)).tolist()
-        self._noise_k = 0
-        self._loop = _LoopWatch()
+        self._state[:] = 0.0
+        self._state[DRIVE] = 1.0 - p.timidity
+        self._state[CEILING] = math.inf if p.force_ceiling is None else p.force_ceiling
+        self._seen[:] = 0.0
+        self._moves[:] = 0.0
+        self._rng.standard_normal(out=self._noise)
 
     def force(self, t: float, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
         """The person's force on the forearm (N, (3,)) at time t (s), given the EE position x
-        (m) and velocity xd (m/s) of this step."""
-        xs = (float(x[0]), float(x[1]), float(x[2]))
-        if self._k == 0:
-            self._start(t, xs)
-        n = self._n_seen + 1
-        seen_buffer = self._seen
-        seen_buffer[self._k % n] = xs
-        seen = seen_buffer[(self._k - self._n_seen) % n] if self._k >= self._n_seen else xs
-        self._k += 1
-        if self._loop.update(self.path.nearest(np.array(xs))[0], t, xs, self._centre):
+        (m) and velocity xd (m/s) of this step, float arrays (3,)."""
+        force = np.empty(3)  # a new array per call: a caller may keep the force
+        if self._circle and not self.plan_due(t):
+            if person_step(t, x, xd, *self._step_args, force):
+                self._accommodate()
+            return force
+        state = self._state
+        if state[K] == 0:
+            self._start(t, x)
+        if see_and_watch(t, x, self.path.nearest(x)[0], self._constants, state, self._seen):
             self._accommodate()
         if t >= self._next_plan:
             felt = math.sqrt(float(xd[0]) ** 2 + float(xd[1]) ** 2 + float(xd[2]) ** 2)
-            self._plan(t, seen, felt)
-        hx, hy, hz, vx, vy, vz = self._hand_state(t)
-        self.hand[:] = (hx, hy, hz)
-        p = self.params
-        k, b, g = p.stiffness, p.damping, self._drive
-        a1, a2, gain = self._tremor
-        if self._noise_k == _NOISE_BLOCK:
-            self._noise = self._rng.standard_normal((_NOISE_BLOCK, 3)).tolist()
-            self._noise_k = 0
-        e = self._noise[self._noise_k]
-        self._noise_k += 1
-        push = [g * (k * (h - xs[i]) + b * (v - float(xd[i])))
-                for i, (h, v) in enumerate(((hx, vx), (hy, vy), (hz, vz)))]  # fmt: skip
-        size = math.sqrt(push[0] ** 2 + push[1] ** 2 + push[2] ** 2)
-        held = self._ceiling / size if size > self._ceiling else 1.0
-        s = self._tremor_state
-        out = [0.0, 0.0, 0.0]
-        for i in range(3):
-            y = a1 * s[2 * i] - a2 * s[2 * i + 1] + gain * e[i]
-            s[2 * i + 1] = s[2 * i]
-            s[2 * i] = y
-            out[i] = held * push[i] + y
-        return np.array(out)
+            self._plan(t, state[SEEN : SEEN + 3], felt)
+        if state[NOISE_K] == _NOISE_BLOCK:
+            self._rng.standard_normal(out=self._noise)
+            state[NOISE_K] = 0.0
+        hand_and_push(t, x, xd, self._constants, state, self._moves, self._noise, self.hand,
+                      force)  # fmt: skip
+        return force
 
-    def _start(self, t: float, x: tuple[float, float, float]) -> None:
-        self._seen = [x] * (self._n_seen + 1)
-        self._origin = self._end = x
-        self._phase = self.path.nearest(np.array(x))[0]
+    def plan_due(self, t: float) -> bool:
+        """Whether the step at time t (s) needs Python: the first step of a trial, a
+        submovement to plan, or a fresh noise block to draw. When False, on a `Circle`,
+
+            loop_done = person_step(t, x, xd, *person.compiled_step_args(), force)
+            person.after_step(loop_done)
+
+        leaves the person exactly as `force(t, x, xd)` would, with the same force (in `force`,
+        N, (3,)) and `hand`."""
+        return (t >= self._next_plan or self._state[NOISE_K] == _NOISE_BLOCK
+                or self._state[K] == 0)  # fmt: skip
+
+    def compiled_step_args(self) -> tuple[np.ndarray, ...]:
+        """The arguments of `person_step` after (t, x, xd) and before `force`: (constants,
+        state, seen, moves, noise, hand), the person's own arrays, the same for its life (so a
+        caller may keep them; `reset` refills them). Only on a `Circle`."""
+        if not self._circle:
+            raise TypeError(f"person_step steps a person on a Circle, not a {type(self.path)}")
+        return self._step_args
+
+    def after_step(self, loop_done: bool) -> None:
+        """What follows a `person_step` in Python: the accommodation after a loop."""
+        if loop_done:
+            self._accommodate()
+
+    def _start(self, t: float, x: np.ndarray) -> None:
+        state = self._state
+        state[ORIGIN : ORIGIN + 3] = x
+        self._end = (float(x[0]), float(x[1]), float(x[2]))
+        self._phase = self.path.nearest(x)[0]
         self._next_plan = self._planned_t = t
-        self._loop.start(self._phase, t)
+        state[LOOP_S] = self._phase
+        state[LOOP_NEXT] = 1.0
+        state[LOOP_T] = t
 
-    def _hand_state(self, t: float) -> tuple[float, float, float, float, float, float]:
-        """Hand position (m) and velocity (m/s): the origin plus every submovement's share."""
-        duration = self.params.duration
-        hx, hy, hz = self._origin
-        vx = vy = vz = 0.0
-        done = 0
-        for start, dx, dy, dz in self._moves:
-            pos, rate = min_jerk((t - start) / duration)
-            if pos >= 1.0:
-                done += 1
-            hx += pos * dx
-            hy += pos * dy
-            hz += pos * dz
-            rate /= duration
-            vx += rate * dx
-            vy += rate * dy
-            vz += rate * dz
-        if done:  # fold finished submovements into the origin
-            finished = self._moves[:done]
-            ox, oy, oz = self._origin
-            self._origin = (
-                ox + sum(m[1] for m in finished),
-                oy + sum(m[2] for m in finished),
-                oz + sum(m[3] for m in finished),
-            )
-            del self._moves[:done]
-        return hx, hy, hz, vx, vy, vz
-
-    def _plan(self, t: float, seen: tuple[float, float, float], felt_speed: float) -> None:
-        """One submovement from the sight `delay` s old and the speed felt now."""
+    def _plan(self, t: float, seen: np.ndarray, felt_speed: float) -> None:
+        """One submovement from the sight `delay` s old (m, (3,)) and the speed felt now."""
         p = self.params
         rng = self._rng
         self._adjust_drive(felt_speed)
         interval = float(rng.uniform(p.replan_min, p.replan_max))
         pace = self._speed * max(0.2, 1.0 + p.speed_noise * float(rng.standard_normal()))
-        s_seen = self.path.nearest(np.array(seen))[0]
+        s_seen = self.path.nearest(seen)[0]
         length = self._length
         phase = self._phase + pace * (t - self._planned_t) / length
         # timing: the arc by which the EE seen trails the intent of `delay` s ago, against the
@@ -309,7 +512,14 @@ class Person:
             noise = rng.standard_normal(2) * (p.aim_noise * amplitude)
             gx += float(noise[0])
             gy += float(noise[1])
-        self._moves.append((t, gx - ex, gy - ey, gz - ez))
+        count = int(self._state[MOVES])
+        if count == len(self._moves):
+            raise SubmovementOverflow(
+                f"{count} submovements under way at t = {t!r} s fill the person's "
+                f"{len(self._moves)} rows (move_capacity)"
+            )
+        self._moves[count] = (t, gx - ex, gy - ey, gz - ez)
+        self._state[MOVES] = count + 1
         self._end = (gx, gy, gz)
         self._next_plan = t + interval
 
@@ -325,14 +535,16 @@ class Person:
         """Timid surges while the robot feels stopped, letting go when it feels too fast."""
         p = self.params
         stalled = felt_speed < _STALL * self._speed
+        drive = self.drive
         if p.timidity > 0.0 and stalled and self._stalled:
-            self._drive = min(_MAX_DRIVE, self._drive * math.exp(p.surge_gain))
+            drive = min(_MAX_DRIVE, drive * math.exp(p.surge_gain))
         elif felt_speed > p.comfort_ratio * self._speed:
-            self._drive *= 1.0 - p.let_go
+            drive *= 1.0 - p.let_go
         # letting go returns a surge to the person's own level, no lower
-        self._drive = max(self._drive, 1.0 - p.timidity)
+        drive = max(drive, 1.0 - p.timidity)
+        self._state[DRIVE] = drive
         if p.force_ceiling is not None:
-            self._ceiling = p.force_ceiling * self._drive / (1.0 - p.timidity)
+            self._state[CEILING] = p.force_ceiling * drive / (1.0 - p.timidity)
         self._stalled = stalled
 
     def _accommodate(self) -> None:
@@ -340,46 +552,13 @@ class Person:
         p = self.params
         if p.accommodation == 0.0:
             return
-        loop = self._loop
         radius = self.path.characteristic_size
-        scale = loop.mean_radius / radius
+        scale = float(self._state[LOOP_MEAN_RADIUS]) / radius
         self._radius_scale += p.accommodation * (scale - self._radius_scale)
-        self._speed += p.accommodation * (loop.speed(self._length) - self._speed)
+        duration = float(self._state[LOOP_DURATION])
+        speed = self._length / duration if duration > 0.0 else 0.0
+        self._speed += p.accommodation * (speed - self._speed)
         self._speed = min(max(self._speed, 0.02), 0.25)
-
-
-class _LoopWatch:
-    """The loops the EE completes (unwrapped path parameter), with each loop's duration and
-    mean planar distance from the centre."""
-
-    def start(self, s: float, t: float) -> None:
-        self._s = s
-        self._progress = 0.0
-        self._next = 1.0
-        self._t_loop = t
-        self._radius_sum = 0.0
-        self._count = 0
-        self.mean_radius = 0.0
-        self.duration = 0.0
-
-    def update(self, s: float, t: float, x: tuple[float, float, float], centre: np.ndarray) -> bool:
-        """True when this step completes a loop."""
-        ds = s - self._s
-        self._s = s
-        self._progress += ds - round(ds)
-        self._radius_sum += math.hypot(x[0] - centre[0], x[1] - centre[1])
-        self._count += 1
-        if self._progress < self._next:
-            return False
-        self._next += 1.0
-        self.mean_radius = self._radius_sum / self._count
-        self.duration = t - self._t_loop
-        self._t_loop = t
-        self._radius_sum, self._count = 0.0, 0
-        return True
-
-    def speed(self, length: float) -> float:
-        return length / self.duration if self.duration > 0.0 else 0.0
 
 
 def default_person(path: Path, hand: str = "dominant", seed: int = 0) -> Person:
