@@ -8,8 +8,19 @@ import pathlib
 
 import numpy as np
 import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
 
-from app.loop.person import Person, PersonParams, default_person, min_jerk, non_dominant
+from app.loop import person as person_module
+from app.loop.person import (
+    Person,
+    PersonParams,
+    SubmovementOverflow,
+    default_person,
+    min_jerk,
+    non_dominant,
+    person_step,
+)
 from app.loop.station import Station
 from app.study.trials import thread_robot
 from controller import Circle, LawParams, Polyline
@@ -268,3 +279,52 @@ def test_forces_and_hands_are_those_of_the_stored_reference(name):
     stored = np.load(REFERENCE)
     np.testing.assert_allclose(forces, stored[f"{name}: force"], rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(hands, stored[f"{name}: hand"], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["typical", "timid with a ceiling"])
+def test_the_kernel_and_after_step_leave_the_person_as_force_does(name):
+    params, path, seed = REFERENCE_PEOPLE[name]
+    by_force, by_kernel = Person(params, path, seed), Person(params, path, seed)
+    args = by_kernel.compiled_step_args()
+    kernel_steps = 0
+    for t, x, xd in zip(*reference_trace(), strict=True):
+        expected = by_force.force(t, x, xd)
+        if by_kernel.plan_due(t):
+            got = by_kernel.force(t, x, xd)
+        else:
+            got = np.empty(3)
+            by_kernel.after_step(person_step(t, x, xd, *args, got))
+            kernel_steps += 1
+        np.testing.assert_array_equal(got, expected)
+        np.testing.assert_array_equal(by_kernel.hand, by_force.hand)
+    assert kernel_steps > 0.98 * len(reference_trace()[0])
+    for a, b in zip(args, by_force.compiled_step_args(), strict=True):
+        np.testing.assert_array_equal(a, b)
+    python_state = ("_next_plan", "_end", "_phase", "_planned_t", "_expected_trail",
+                    "_radial_aim", "_radius_scale", "_speed", "_stalled")  # fmt: skip
+    for attribute in python_state:
+        assert getattr(by_kernel, attribute) == getattr(by_force, attribute), attribute
+
+
+def test_only_a_person_on_a_circle_has_the_kernels_arguments():
+    with pytest.raises(TypeError, match="Circle"):
+        Person(PersonParams(), HEXAGON, 0).compiled_step_args()
+
+
+def test_the_submovement_rows_suffice_for_the_densest_plans():
+    # a 1.5-s submovement every 50 ms: 30 under way, the most any parameters give
+    dense = PersonParams(duration=1.5, replan_min=0.05, replan_max=0.05)
+    forces(Person(dense, PATH, seed=0), 5.0)
+
+
+def test_more_submovements_than_rows_is_an_error_that_says_so(monkeypatch):
+    monkeypatch.setattr(person_module, "move_capacity", lambda params: 1)
+    # the second plan comes 0.15-0.3 s after the first, whose 0.4 s are not over
+    with pytest.raises(SubmovementOverflow, match=r"1 submovements under way at t = 0\.\d+ s"):
+        forces(Person(PersonParams(), PATH, seed=0), 1.0)
+
+
+@given(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3))
+def test_the_kernels_planar_distance_is_pythons_to_the_last_bit(x, y):
+    assume(not 0.0 < max(abs(x), abs(y)) < 2.0**-1022)  # below the normal range, left out
+    assert person_module._hypot(x, y) == math.hypot(x, y)

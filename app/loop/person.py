@@ -53,6 +53,15 @@ Behaviours the paper reports, each off at 0:
   speed move a share `accommodation` of the way toward what the loop actually was.
 
 `force(t, x, xd)` is called once per control step; `hand` is the hand's position after it.
+
+Its per-step part is compiled by numba, in two kernels on preallocated arrays:
+`see_and_watch` (the delay ring of the EE seen, the loop watch) and `hand_and_push` (the hand
+from the submovements under way, the push, its ceiling and the tremor); `person_step` is both
+on a `Circle`, the path parameter in closed form, and can be called from another kernel (a
+compiled 1 kHz tick: `Person.plan_due`, `Person.compiled_step_args` and `Person.after_step`
+give its contract). What draws from the random stream stays in Python, in the stream's order:
+the plans, every 150-300 ms, and the refill of the tremor's noise block; so do the
+accommodation after a loop and, on another path than a circle, the nearest point.
 """
 
 from __future__ import annotations
