@@ -307,7 +307,7 @@ def test_the_kernel_and_after_step_leave_the_person_as_force_does(name):
 
 
 def test_only_a_person_on_a_circle_has_the_kernels_arguments():
-    with pytest.raises(TypeError, match="Circle"):
+    with pytest.raises(ParameterError, match="on a Circle, not on a Polyline"):
         Person(PersonParams(), HEXAGON, 0).compiled_step_args()
 
 

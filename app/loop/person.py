@@ -73,6 +73,7 @@ import numpy as np
 from numba import njit
 
 from app.loop.trial import HANDS
+from controller.errors import PbscError
 from controller.params import DT, ParameterError, RangedParams, ranged
 from controller.paths import TWO_PI, Circle, Path
 
@@ -329,7 +330,7 @@ def person_step(t, x, xd, constants, state, seen, moves, noise, hand, force):
     return loop_done
 
 
-class SubmovementOverflow(RuntimeError):
+class SubmovementOverflow(PbscError, RuntimeError):
     """More submovements under way than a person holds (`move_capacity`)."""
 
 
@@ -460,7 +461,9 @@ class Person:
         state, seen, moves, noise, hand), the person's own arrays, the same for its life (so a
         caller may keep them; `reset` refills them). Only on a `Circle`."""
         if not self._circle:
-            raise TypeError(f"person_step steps a person on a Circle, not a {type(self.path)}")
+            raise ParameterError(
+                f"person_step steps a person on a Circle, not on a {type(self.path).__name__}"
+            )
         return self._step_args
 
     def after_step(self, loop_done: bool) -> None:
