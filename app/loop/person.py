@@ -423,7 +423,7 @@ class Person:
 
     def force(self, t: float, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
         """The person's force on the forearm (N, (3,)) at time t (s), given the EE position x
-        (m) and velocity xd (m/s) of this step, float arrays (3,)."""
+        (m) and velocity xd (m/s) of this step, float64 arrays (3,)."""
         force = np.empty(3)  # a new array per call: a caller may keep the force
         if self._circle and not self.plan_due(t):
             if person_step(t, x, xd, *self._step_args, force):
@@ -453,8 +453,8 @@ class Person:
 
         leaves the person exactly as `force(t, x, xd)` would, with the same force (in `force`,
         N, (3,)) and `hand`."""
-        return (t >= self._next_plan or self._state[NOISE_K] == _NOISE_BLOCK
-                or self._state[K] == 0)  # fmt: skip
+        state = self._state
+        return bool(t >= self._next_plan or state[NOISE_K] == _NOISE_BLOCK or state[K] == 0)
 
     def compiled_step_args(self) -> tuple[np.ndarray, ...]:
         """The arguments of `person_step` after (t, x, xd) and before `force`: (constants,
