@@ -4,20 +4,74 @@ and its switch, and closed loop through the real plant."""
 from __future__ import annotations
 
 import math
+import pathlib
 
 import numpy as np
 import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
 
-from app.loop.person import Person, PersonParams, default_person, min_jerk, non_dominant
+from app.loop import person as person_module
+from app.loop.person import (
+    Person,
+    PersonParams,
+    SubmovementOverflow,
+    default_person,
+    min_jerk,
+    non_dominant,
+    person_step,
+)
 from app.loop.station import Station
 from app.study.trials import thread_robot
-from controller import Circle, LawParams
+from controller import Circle, LawParams, Polyline
 from controller.params import ParameterError
 
 PATH = Circle((0.5, 0.0, 0.5), 0.05, clockwise=True)
 START = PATH.point(0.0)
 ZERO = np.zeros(3)
 QUIET = dict(tremor=0.0, aim_noise=0.0, speed_noise=0.0)
+
+REFERENCE = pathlib.Path(__file__).parent / "reference" / "person.npz"
+"""Every 100th force (N) and hand (m) of each of REFERENCE_PEOPLE over `reference_trace`, as
+the pure-Python Person of commit 8369449 gave them (before its per-step part was compiled)."""
+HEXAGON = Polyline([PATH.point(k / 6) for k in range(6)], closed=True)
+REFERENCE_PEOPLE = {
+    "typical": (PersonParams(), PATH, 11),
+    "non-dominant": (non_dominant(PersonParams(), 0.5), PATH, 12),
+    "timid with a ceiling": (PersonParams(timidity=0.6, force_ceiling=3.0), PATH, 13),
+    "typical on a polyline": (PersonParams(), HEXAGON, 14),
+}
+"""(params, path, seed) of each person of the stored reference."""
+
+
+def reference_trace(seconds: float = 20.0):
+    """Times (s), EE positions (m) and velocities (m/s) of an EE going round PATH at a pace
+    that swings from stopped to twice a person's (so a timid person surges and lets go), on a
+    radius and a height that wobble; scalar libm only, so the trace is the same on any machine
+    with the same libm."""
+    n = round(seconds * 1000)
+    t = [k * 0.001 for k in range(n)]
+    phase, xs = 0.0, []
+    for tk in t:
+        phase += 0.001 * 0.09 * max(0.0, 1.0 + 1.2 * math.sin(2 * math.pi * tk / 7.0))
+        r = 0.05 * (1.0 + 0.06 * math.sin(2 * math.pi * tk / 3.1))
+        th = -phase / PATH.radius
+        xs.append((0.5 + r * math.cos(th), r * math.sin(th), 0.5 + 0.002 * math.sin(tk * 2.7)))
+    x = np.array(xs)
+    xd = np.zeros_like(x)
+    xd[1:] = (x[1:] - x[:-1]) / 0.001
+    return t, x, xd
+
+
+def recorded(person: Person, every: int = 100):
+    """Every `every`-th force (N) and hand (m) of `person` over `reference_trace`."""
+    forces, hands = [], []
+    for k, (t, x, xd) in enumerate(zip(*reference_trace(), strict=True)):
+        f = person.force(t, x, xd)
+        if k % every == 0:
+            forces.append(f)
+            hands.append(person.hand.copy())
+    return np.array(forces), np.array(hands)
 
 
 def forces(person: Person, seconds: float, x=START, xd=ZERO, t0: float = 0.0) -> np.ndarray:
@@ -143,11 +197,11 @@ def test_a_timid_person_lets_go_when_the_robot_feels_too_fast():
     timid = PersonParams(**QUIET, timidity=0.8)
     person = Person(timid, PATH, seed=0)
     forces(person, 2.0)  # stalled: surges
-    surged = person._drive
+    surged = person.drive
     fast = 3.0 * timid.speed * PATH.tangent(0.0)
     forces(person, 0.5, xd=fast, t0=2.0)
-    assert person._drive < surged
-    assert person._drive >= 1.0 - timid.timidity
+    assert person.drive < surged
+    assert person.drive >= 1.0 - timid.timidity
 
 
 def test_across_loops_it_accommodates_to_the_loop_the_robot_made():
@@ -214,5 +268,63 @@ def test_a_force_ceiling_caps_the_push_and_rises_with_the_surges():
     assert free.max() > 2.0 * f.max()
     person = Person(timid.replace(surge_gain=0.7), PATH, seed=0)
     f = np.linalg.norm(forces(person, 2.0), axis=1)
-    assert person._ceiling == pytest.approx(2.0 * person._drive / 0.5)
-    assert f.max() == pytest.approx(person._ceiling, rel=1e-6) and person._ceiling > 2.0
+    assert person.ceiling == pytest.approx(2.0 * person.drive / 0.5)
+    assert f.max() == pytest.approx(person.ceiling, rel=1e-6) and person.ceiling > 2.0
+
+
+@pytest.mark.parametrize("name", list(REFERENCE_PEOPLE))
+def test_forces_and_hands_are_those_of_the_stored_reference(name):
+    params, path, seed = REFERENCE_PEOPLE[name]
+    forces, hands = recorded(Person(params, path, seed))
+    stored = np.load(REFERENCE)
+    np.testing.assert_allclose(forces, stored[f"{name}: force"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(hands, stored[f"{name}: hand"], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["typical", "timid with a ceiling"])
+def test_the_kernel_and_after_step_leave_the_person_as_force_does(name):
+    params, path, seed = REFERENCE_PEOPLE[name]
+    by_force, by_kernel = Person(params, path, seed), Person(params, path, seed)
+    args = by_kernel.compiled_step_args()
+    kernel_steps = 0
+    for t, x, xd in zip(*reference_trace(), strict=True):
+        expected = by_force.force(t, x, xd)
+        if by_kernel.plan_due(t):
+            got = by_kernel.force(t, x, xd)
+        else:
+            got = np.empty(3)
+            by_kernel.after_step(person_step(t, x, xd, *args, got))
+            kernel_steps += 1
+        np.testing.assert_array_equal(got, expected)
+        np.testing.assert_array_equal(by_kernel.hand, by_force.hand)
+    assert kernel_steps > 0.98 * len(reference_trace()[0])
+    for a, b in zip(args, by_force.compiled_step_args(), strict=True):
+        np.testing.assert_array_equal(a, b)
+    python_state = ("_next_plan", "_end", "_phase", "_planned_t", "_expected_trail",
+                    "_radial_aim", "_radius_scale", "_speed", "_stalled")  # fmt: skip
+    for attribute in python_state:
+        assert getattr(by_kernel, attribute) == getattr(by_force, attribute), attribute
+
+
+def test_only_a_person_on_a_circle_has_the_kernels_arguments():
+    with pytest.raises(ParameterError, match="on a Circle, not on a Polyline"):
+        Person(PersonParams(), HEXAGON, 0).compiled_step_args()
+
+
+def test_the_submovement_rows_suffice_for_the_densest_plans():
+    # a 1.5-s submovement every 50 ms: 30 under way, the most any parameters give
+    dense = PersonParams(duration=1.5, replan_min=0.05, replan_max=0.05)
+    forces(Person(dense, PATH, seed=0), 5.0)
+
+
+def test_more_submovements_than_rows_is_an_error_that_says_so(monkeypatch):
+    monkeypatch.setattr(person_module, "move_capacity", lambda params: 1)
+    # the second plan comes 0.15-0.3 s after the first, whose 0.4 s are not over
+    with pytest.raises(SubmovementOverflow, match=r"1 submovements under way at t = 0\.\d+ s"):
+        forces(Person(PersonParams(), PATH, seed=0), 1.0)
+
+
+@given(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3))
+def test_the_kernels_planar_distance_is_pythons_to_the_last_bit(x, y):
+    assume(not 0.0 < max(abs(x), abs(y)) < 2.0**-1022)  # below the normal range, left out
+    assert person_module._hypot(x, y) == math.hypot(x, y)
