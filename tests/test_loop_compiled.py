@@ -1,6 +1,8 @@
 """The compiled law (app/loop/compiled.py) against controller/'s reference law: the same
 commands, within 1e-9 relative (1e-12 absolute near zero), on traces a simulated person
-recorded on the real model and on adversarial inputs, in both modes it covers."""
+recorded on the real model and on adversarial inputs, in every mode it covers (the impedance
+mode with IC force_field, across the field's band edge r_h and its full-strength range r_r and
+exactly on the path)."""
 
 import subprocess
 import sys
@@ -11,13 +13,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from app.loop import compiled
-from app.loop.compiled import COMPILED_MODES, CompiledLaw, station_law
+from app.loop.compiled import COMPILED_MODES, CompiledLaw, compiles, station_law
 from app.loop.person import default_person
 from app.loop.samples import COLUMN, FACTOR_COLUMNS, SAMPLE_COLUMNS, vector_columns
 from app.loop.station import Station
 from app.loop.trial import Trial
-from controller import Circle, Command, LawParams, Polyline, make_law
-from controller.law import Impedance, Shared, Standalone
+from controller import Circle, Command, LawParams, ParameterError, Polyline, make_law
+from controller.law import Impedance, ReferencePoint, Shared, Standalone
 from robot.robot import Robot
 
 RTOL, ATOL = 1e-9, 1e-12
@@ -27,8 +29,12 @@ VARIANTS = {
     "lag 10": LawParams(smoothness_lag=10),
     "gate off": LawParams(input_gate=False),
     "dead-band 2 N": LawParams(force_deadband=2.0),
+    "band 1-3 mm": LawParams(band_radius=0.001, field_range=0.003),
+    "no band": LawParams(band_radius=0.0, field_range=0.002),
 }
-"""The parameters every equivalence test runs with (smoothness_lag 1 is the default)."""
+"""The parameters every equivalence test runs with (smoothness_lag 1 is the default; the last
+two change only the impedance mode's field: a person's trace crosses both r_h and r_r in the
+first, and the field acts from d = 0 on in the second)."""
 
 
 def assert_same_steps(mode: str, params: LawParams, path: Circle, inputs) -> None:
@@ -75,6 +81,10 @@ def test_the_compiled_law_steps_as_the_reference_on_a_persons_trace(trace, mode)
     params, traces = trace
     path, rows = traces[mode]
     assert np.ptp(rows[:, COLUMN["s_near"]]) > 0.3, "the person went round"
+    if mode == "impedance":
+        d = path.distance(rows[:, vector_columns("x")])
+        assert d.min() < 1e-12, "the trace starts on the path"
+        assert d.max() > params.band_radius, "the field acted"
     inputs = zip(rows[:, vector_columns("x")], rows[:, vector_columns("f")], strict=True)
     assert_same_steps(mode, params, path, inputs)
 
@@ -85,6 +95,7 @@ def held(x, f, steps=30):
 
 CENTRE = np.array(CIRCLE.center)
 ON_CIRCLE = CIRCLE.point(0.3)
+OUTWARD = (CIRCLE.point(0.6) - CENTRE) / CIRCLE.radius
 ADVERSARIAL = [
     *held(ON_CIRCLE, (0.0, 0.0, 0.0)),  # no force: nothing moves, every eta zero
     *held(ON_CIRCLE, (0.0, -6.0, 0.0)),
@@ -97,6 +108,17 @@ ADVERSARIAL = [
     *held(CENTRE + (1.0, -2.0, 0.5), (-50.0, 60.0, 0.0)),  # far outside; v_s saturated
     *held(CIRCLE.point(0.7) + (0.0, 0.0, 0.01), (2.0, 2.0, 0.0)),
     *held(ON_CIRCLE, (-8.0, 0.0, 0.0), steps=200),  # against the direction of travel
+    # the impedance mode's field: d exactly 0 at s = 0 (no band: sigma(0) = 0, no division),
+    # then just inside, at and just outside r_h and r_r (default and "band 1-3 mm"), and between,
+    # outward with no force and inward with some
+    *held(CIRCLE.point(0.0), (0.0, 0.0, 0.0)),
+    *[
+        (CIRCLE.point(0.6) + side * d * OUTWARD, (0.0, 0.0, 0.0) if side > 0 else (0.5, 0.5, 0.0))
+        for edge in (0.001, 0.003, 0.005, 0.010)
+        for d in (edge * (1.0 - 1e-12), edge, edge * (1.0 + 1e-12), edge * 1.5)
+        for side in (1.0, -1.0)
+    ],
+    *held(CIRCLE.point(0.6) + (0.0, 0.0, 0.004), (0.0, 0.0, 0.0), steps=50),  # above the path
 ]
 
 
@@ -109,8 +131,20 @@ def test_the_compiled_law_steps_as_the_reference_on_adversarial_inputs(mode, var
 coordinate = st.floats(-0.15, 0.15)
 position = st.tuples(coordinate, coordinate, st.floats(-0.05, 0.05)).map(np.array)
 force = st.tuples(*[st.floats(-60.0, 60.0)] * 3).map(np.array)
+
+
+def law_params(field_width: float, **values) -> LawParams:
+    """LawParams with field_range = band_radius + field_width (it must exceed band_radius)."""
+    band = values.get("band_radius", LawParams().band_radius)
+    return LawParams(field_range=band + field_width, **values)
+
+
 params = st.builds(
-    LawParams,
+    law_params,
+    field_width=st.floats(1e-4, 0.02),
+    band_radius=st.one_of(st.just(0.0), st.floats(0.0, 0.02)),
+    field_normal_force=st.floats(0.0, 50.0),
+    field_tangential_force=st.floats(0.0, 50.0),
     attraction=st.floats(0.0, 10.0),
     v_max=st.floats(0.01, 0.5),
     cutoff_hz=st.floats(0.5, 100.0),
@@ -145,28 +179,66 @@ def test_the_compiled_law_steps_as_the_reference_anywhere(mode, p, path, inputs)
     assert_same_steps(mode, p, path, [(x + offset, f) for x, f in inputs])
 
 
-def test_the_reset_law_starts_again_from_rest():
-    law = CompiledLaw("shared", LawParams(smoothness_lag=3), CIRCLE)
+near_path = st.tuples(
+    st.floats(0.0, 1.0),
+    *[st.one_of(st.just(0.0), st.floats(-0.03, 0.03))] * 2,
+)
+"""(s, radial, vertical): a point that far (m) from P(s), outward and up; zero offsets on the
+path."""
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    p=params,
+    path=circle,
+    inputs=st.lists(st.tuples(near_path, force), min_size=1, max_size=40),
+)
+def test_the_compiled_impedance_steps_as_the_reference_near_the_path(p, path, inputs):
+    """Within a few centimetres of the path: in the band, across the transition and beyond."""
+    xs = []
+    for (s, radial, vertical), f in inputs:
+        outward = (path.point(s) - path.center) / path.radius
+        xs.append((path.point(s) + radial * outward + (0.0, 0.0, vertical), f))
+    assert_same_steps("impedance", p, path, xs)
+
+
+@pytest.mark.parametrize("mode", COMPILED_MODES)
+def test_the_reset_law_starts_again_from_rest(mode):
+    p = LawParams(smoothness_lag=3, band_radius=0.001, field_range=0.003)
+    law = CompiledLaw(mode, p, CIRCLE)
     for x, f in ADVERSARIAL[:80]:
         law.step(np.asarray(x, dtype=float), np.asarray(f, dtype=float))
     law.reset()
-    assert_same_steps("shared", LawParams(smoothness_lag=3), CIRCLE, ADVERSARIAL[:80])
+    assert_same_steps(mode, p, CIRCLE, ADVERSARIAL[:80])
 
 
 def test_a_station_steps_the_compiled_law_where_it_applies():
     square = Polyline([(0.0, 0.0, 0.4), (0.1, 0.0, 0.4), (0.1, 0.1, 0.4)])
-    p = LawParams()
+    p, reference_point = LawParams(), LawParams(ic="reference_point")
     assert isinstance(station_law("standalone", p, CIRCLE), CompiledLaw)
     assert isinstance(station_law("shared", p, CIRCLE), CompiledLaw)
-    assert isinstance(station_law("impedance", p, CIRCLE), Impedance)
+    assert isinstance(station_law("impedance", p, CIRCLE), CompiledLaw)
+    law = station_law("impedance", reference_point, CIRCLE)
+    assert isinstance(law, Impedance) and isinstance(law.field, ReferencePoint)
     assert isinstance(station_law("shared", p, square), Shared)
     assert isinstance(station_law("standalone", p, square), Standalone)
+    assert isinstance(station_law("impedance", p, square), Impedance)
+    assert not compiles("impedance", reference_point) and compiles("shared", reference_point)
 
 
-@pytest.mark.parametrize("mode", ["shared", "impedance"])
-def test_every_column_of_the_row_is_this_steps(robot, mode):
-    """The compiled row writer (shared) and the Python one (impedance) give the same columns."""
-    station = Station(robot, mode)
+def test_the_compiled_law_refuses_what_it_does_not_step():
+    with pytest.raises(ParameterError, match="reference_point"):
+        CompiledLaw("impedance", LawParams(ic="reference_point"), CIRCLE)
+
+
+@pytest.mark.parametrize(
+    ("mode", "ic"),
+    [("shared", "force_field"), ("impedance", "force_field"), ("impedance", "reference_point")],
+)
+def test_every_column_of_the_row_is_this_steps(robot, mode, ic):
+    """The compiled row writer (shared; impedance with force_field, its f_field not zero) and the
+    Python one (impedance with reference_point) give the same columns."""
+    station = Station(robot, mode, LawParams(ic=ic, band_radius=0.0))
     station.reset()
     f = np.array([0.0, -8.0, 0.0])
     for _ in range(40):
@@ -183,6 +255,9 @@ def test_every_column_of_the_row_is_this_steps(robot, mode):
     factors = (*command.factors_h, *command.factors_r, *command.factors_s, *command.factors_exec)
     expected.update({name: [value] for name, value in zip(FACTOR_COLUMNS, factors, strict=True)})
     expected["q"], expected["safety_ok"] = state.q, [1.0]
+    assert isinstance(station.law, CompiledLaw) == (ic == "force_field")
+    if ic == "force_field" and mode == "impedance":
+        assert np.linalg.norm(command.f_field) > 0.0, "the field acts off the path"
     np.testing.assert_array_equal(row, np.concatenate([expected[n] for n in expected]))
 
 

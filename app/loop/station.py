@@ -4,8 +4,9 @@ input force (mouse handle through the forearm spring | simulated volunteer) -> p
 -> measured force + EE position -> law -> v_s -> Cartesian velocity interface -> plant.
 
 The live sessions, the study and the benchmark all step a `Station`, so each runs the same loop.
-The law is the compiled one where it applies (app/loop/compiled.py: standalone and shared on a
-circle), controller/'s otherwise; either gives the same `Command`.
+The law is the compiled one where it applies (app/loop/compiled.py: standalone, shared and
+impedance with IC force_field, on a circle), controller/'s otherwise; either gives the same
+`Command`.
 """
 
 from __future__ import annotations
