@@ -62,17 +62,18 @@ def chain_kinematics(q, chain_rotation, chain_translation, position, rotation, j
 @njit("void(f8[:, ::1], f8[::1])", cache=True)
 def log3(rotation, out):
     """The rotation vector (rad, (3,)) of `rotation` (3, 3), exp([out]x) = rotation, into
-    `out`, as pinocchio's `log3`: theta / (2 sin theta) vee(R - R^T), by a series near 0 and
-    from the symmetric part near pi."""
+    `out`, as pinocchio's `log3`: theta / (2 sin theta) vee(R - R^T), theta from atan2, by a
+    series near 0 and from the symmetric part within 1e-3 of pi."""
     r = rotation
     cos_theta = min(1.0, max(-1.0, 0.5 * (r[0, 0] + r[1, 1] + r[2, 2] - 1.0)))
-    theta = math.acos(cos_theta)
     v0, v1, v2 = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
+    twice_sin = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    theta = math.atan2(0.5 * twice_sin, cos_theta)  # precise at every angle, as acos is not
     if theta < 1e-4:
         k = 0.5 * (1.0 + theta * theta / 6.0)
         out[0], out[1], out[2] = k * v0, k * v1, k * v2
     elif theta < math.pi - 1e-3:
-        k = 0.5 * theta / math.sin(theta)
+        k = theta / twice_sin
         out[0], out[1], out[2] = k * v0, k * v1, k * v2
     else:
         # R = cos I + (1 - cos) a a^T + sin [a]x: the axis from the diagonal, its signs from

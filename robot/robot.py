@@ -108,7 +108,8 @@ class Robot:
         self._zero = np.zeros(7)
         self.measured = RobotState(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(7),
                                    np.zeros(7), True, "")  # fmt: skip
-        """The last `sense` kernel's measurements, in place (its ok and message unused)."""
+        """The last sensing's measurements, updated in place by each (`sense` or a compiled
+        period's); `sense` returns copies."""
         p, s, m = self.plant, self.plant.sensor, self.measured
         self.sense_args = (
             p.joint_qpos,
@@ -162,10 +163,11 @@ class Robot:
     def sense(self) -> RobotState:
         """Measure once per step (advances the force sensor) and run the reflex check."""
         self.plant.sensor.prepare()
-        ok = sense(*self.sense_args)
         m = self.measured
-        return RobotState(m.x.copy(), m.xd.copy(), m.f.copy(), m.q.copy(), m.qd.copy(), ok,
-                          self.reflex.message)  # fmt: skip
+        m.safety_ok = sense(*self.sense_args)
+        m.safety_message = self.reflex.message
+        return RobotState(m.x.copy(), m.xd.copy(), m.f.copy(), m.q.copy(), m.qd.copy(),
+                          m.safety_ok, m.safety_message)  # fmt: skip
 
     def command(self, v: np.ndarray) -> None:
         """Apply the desired EE linear velocity (m/s, (3,)) for one 1 ms plant step; in the

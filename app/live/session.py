@@ -279,6 +279,7 @@ class Session:
                 self._start_person(self._trial_labels[1])
             elif not on:
                 self._person = None
+                self.station.bind_person(None)
             self._publish()
 
     def snapshot(self) -> Snapshot:
@@ -334,6 +335,7 @@ class Session:
         self._person = default_person(self.path, hand=hand, seed=secrets.randbits(31))
         self._person.reset()
         self._person_t0 = self.station.t
+        self.station.bind_person(self._person)
 
     def _end_trial(self, status: str) -> None:
         trial_id = self._running_trial_id()
@@ -366,28 +368,32 @@ class Session:
     def _step(self) -> None:
         """One control period."""
         station = self.station
-        x = station.state.x
-        if self._person is not None:
-            t = station.t - self._person_t0
-            f_person = self._person.force(t, x, station.state.xd)
-            handle = self._person.hand
-        elif self._handle is not None:
-            handle = self._handle
-            f_person = self.spring.force(handle, x)
-        else:
-            handle = x
-            f_person = self._f_person
+        person = self._person
         trial = self._trial if self._trial_status == "running" else None
-        if trial is None:
-            station.step(f_person)
+        if person is not None:
+            t = station.t - self._person_t0
+            if trial is None:
+                f_person = station.step_person(person, t)
+            else:
+                f_person = trial.step_person(person, t, self._block[self._filled])
+            handle = person.hand
         else:
-            trial.step(f_person, handle, self._block[self._filled])
-            self._filled += 1
+            if self._handle is not None:
+                handle = self._handle
+                f_person = self.spring.force(handle, station.state.x)
+            else:
+                handle = station.state.x
+                f_person = self._f_person
+            if trial is None:
+                station.step(f_person)
+            else:
+                trial.step(f_person, handle, self._block[self._filled])
         self._last_input = (handle, f_person)
         self._steps += 1
         self._trail.step(station.state.x)
         if trial is None:
             return
+        self._filled += 1
         if trial.done:
             self._end_trial("completed")
         elif self._filled == FLUSH_STEPS:

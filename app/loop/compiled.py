@@ -286,16 +286,19 @@ class CompiledLaw:
             p.field_normal_force,
             p.field_tangential_force,
         )
-        self._constants = constants
-        self._mode = COMPILED_MODES.index(mode)
-        self._state = np.zeros(EXECUTED + 3 * p.smoothness_lag)
+        self.constants = constants
+        """The `_step` kernel's constants, by the slots above."""
+        self.mode_code = COMPILED_MODES.index(mode)
+        """The `_step` kernel's mode: the index of `mode` in COMPILED_MODES."""
+        self.state = np.zeros(EXECUTED + 3 * p.smoothness_lag)
+        """The `_step` kernel's state, by the slots above."""
         self.values = np.zeros(LAW_VALUES)
         """The last step's values of the sample row (LAW_VALUES, SAMPLE_COLUMNS order); the
         last `Command`'s vectors are views of it."""
 
     def reset(self) -> None:
         """Back to rest: every internal velocity zero."""
-        self._state[:] = 0.0
+        self.state[:] = 0.0
 
     def step(self, x: np.ndarray, f: np.ndarray) -> Command:
         """One period: EE position x (m) and measured force f (N), float arrays (3,), in; the
@@ -303,16 +306,19 @@ class CompiledLaw:
         # A new buffer per step, not one reused: the Command's vectors are views of it, and a
         # caller may keep a Command.
         out = np.empty(LAW_VALUES)
-        _step(x, f, self._constants, self._state, self._mode, out)
+        _step(x, f, self.constants, self.state, self.mode_code, out)
         self.values = out
-        s_near, eta_h, eta_r, eta_s, eta_exec, h0, h1, r0, r1, s0, s1, e0, e1 = out[
-            S_NEAR:
-        ].tolist()
-        return Command(
-            out[V_H : V_H + 3], out[V_R : V_R + 3], out[V_S : V_S + 3], out[X_D : X_D + 3],
-            s_near, eta_h, eta_r, eta_s, eta_exec, (h0, h1), (r0, r1), (s0, s1), (e0, e1),
-            out[F_FIELD : F_FIELD + 3],
-        )  # fmt: skip
+        return command(out)
+
+
+def command(out: np.ndarray) -> Command:
+    """The `Command` of one step's values `out` (LAW_VALUES), its vectors views of `out`."""
+    s_near, eta_h, eta_r, eta_s, eta_exec, h0, h1, r0, r1, s0, s1, e0, e1 = out[S_NEAR:].tolist()
+    return Command(
+        out[V_H : V_H + 3], out[V_R : V_R + 3], out[V_S : V_S + 3], out[X_D : X_D + 3],
+        s_near, eta_h, eta_r, eta_s, eta_exec, (h0, h1), (r0, r1), (s0, s1), (e0, e1),
+        out[F_FIELD : F_FIELD + 3],
+    )  # fmt: skip
 
 
 def compiles(mode: str, params: LawParams) -> bool:

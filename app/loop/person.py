@@ -361,7 +361,8 @@ class Person:
         samples = np.array([path.point(s) for s in np.linspace(0.0, 1.0, 64, endpoint=False)])
         self._centre = samples.mean(axis=0)
         """Centre about which the person scales their copy of the path (the circle's), m."""
-        self._circle = isinstance(path, Circle)
+        self.on_circle = isinstance(path, Circle)
+        """Whether the person steps in `person_step` (their path is a `Circle`)."""
         constants = np.full(CONSTANTS, math.nan)
         if isinstance(path, Circle):
             constants[[CX, CY, CZ]] = path.center
@@ -425,7 +426,7 @@ class Person:
         """The person's force on the forearm (N, (3,)) at time t (s), given the EE position x
         (m) and velocity xd (m/s) of this step, float64 arrays (3,)."""
         force = np.empty(3)  # a new array per call: a caller may keep the force
-        if self._circle and not self.plan_due(t):
+        if self.on_circle and not self.plan_due(t):
             if person_step(t, x, xd, *self._step_args, force):
                 self._accommodate()
             return force
@@ -460,7 +461,7 @@ class Person:
         """The arguments of `person_step` after (t, x, xd) and before `force`: (constants,
         state, seen, moves, noise, hand), the person's own arrays, the same for its life (so a
         caller may keep them; `reset` refills them). Only on a `Circle`."""
-        if not self._circle:
+        if not self.on_circle:
             raise ParameterError(
                 f"person_step steps a person on a Circle, not on a {type(self.path).__name__}"
             )

@@ -12,10 +12,9 @@ from typing import TYPE_CHECKING, Literal, get_args
 
 import numpy as np
 
-from controller import Command
-
 if TYPE_CHECKING:  # a type only: the recording's reader imports this module, and the station
     # loads numba's compiled law
+    from app.loop.person import Person
     from app.loop.station import Station
 
 Hand = Literal["dominant", "non-dominant"]
@@ -61,14 +60,20 @@ class Trial:
         """Loops travelled since the start (unwrapped, may be negative)."""
         return self.counter.loops
 
-    def step(self, f_person: np.ndarray, handle: np.ndarray, row: np.ndarray) -> Command:
+    def step(self, f_person: np.ndarray, handle: np.ndarray, row: np.ndarray) -> None:
         """One control period under the person's force `f_person` (N) with the hand at `handle`
         (m); the period's sample is written into `row` (SAMPLE_COLUMNS order, t from the trial's
         start)."""
-        station = self.station
-        command = station.step(f_person)
-        station.record(command, f_person, handle, row)
-        row[0] = station.t - self.t0
+        self.station.step_recorded(f_person, handle, row, self.t0)
+        self._count()
+
+    def step_person(self, person: Person, t: float, row: np.ndarray) -> np.ndarray:
+        """One control period under `person`'s force at their time t (s), recorded as `step`'s
+        with the hand at `person.hand`; returns the force (N, (3,))."""
+        f = self.station.step_person(person, t, row, self.t0)
+        self._count()
+        return f
+
+    def _count(self) -> None:
         self.steps += 1
-        self.done = self.counter.update(command.s_near) >= self.loops + LOOP_MARGIN
-        return command
+        self.done = self.counter.update(self.station.s_near) >= self.loops + LOOP_MARGIN

@@ -173,10 +173,9 @@ def simulate(spec: TrialSpec) -> tuple[np.ndarray, str, Station]:
     rows = np.zeros((n_max, len(SAMPLE_COLUMNS)))
     trial = Trial(station, spec.loops)
     status, n = "time cap", n_max
+    station.bind_person(person)
     for k in range(n_max):
-        state = station.state
-        f = person.force(station.t, state.x, state.xd)
-        trial.step(f, person.hand, rows[k])
+        trial.step_person(person, station.t, rows[k])
         if not station.state.safety_ok:
             status, n = f"safety: {station.state.safety_message}", k + 1
             break
