@@ -17,7 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path as FilePath
 from typing import Any, TypeVar
 
+import adbc_driver_sqlite.dbapi as adbc
 import numpy as np
+import pyarrow.compute as pc
 
 from app.loop.samples import SAMPLE_COLUMNS
 from app.loop.trial import TRIAL_LOOPS
@@ -170,9 +172,6 @@ class Reader:
         """A trial's samples as a pyarrow Table, one float64 column per name of SAMPLE_COLUMNS
         (NaN where SQLite holds NULL), in k order: read into Arrow in one pass through ADBC's
         SQLite driver, several times faster than rows of Python floats (docs/recording.md)."""
-        import adbc_driver_sqlite.dbapi as adbc
-        import pyarrow.compute as pc
-
         uri = f"{FilePath(self.db_path).resolve().as_uri()}?mode=ro"
         try:
             with adbc.connect(uri) as connection, connection.cursor() as cursor:

@@ -18,6 +18,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+# the compiled period: its kernel compiles (or loads from the cache) here, once, before the workers
+# that step it start
+import app.loop.tick  # noqa: F401
 from app.loop.person import Person, PersonParams
 from app.loop.samples import SAMPLE_COLUMNS, trace_from_samples
 from app.loop.station import Station
