@@ -20,7 +20,7 @@ from app.live.manager import SessionManager
 from app.loop.samples import COLUMN, SAMPLE_COLUMNS
 from app.recording.recorder import Recorder
 from app.tools.harness import READY_LINE, DemoOptions
-from app.tools.soak import SampleCheck, SoakError, _start_server, check_samples
+from app.tools.soak import EXPORTS, SampleCheck, SoakError, _start_server, check_samples
 from controller.paths import study_circle
 from robot.kinematics import Kinematics
 from robot.model import HOME_Q, resolve_model
@@ -143,6 +143,9 @@ def test_short_soak_reports_every_session_and_checks_its_samples(tmp_path):
         report["session_period_cpu_us"] / report["loop_step_us"]
     )
     assert report["viser_tabs"] == 0 and report["loop_cpus"] is None
+    exports = report["exports"]  # a completed trial's samples.parquet, timed under the load
+    assert exports["trial_rows"] > 10_000 and len(exports["parquet_s"]) == EXPORTS
+    assert all(0.0 < t < 60.0 for t in exports["parquet_s"])
     assert (tmp_path / "pbsc.sqlite3").exists()
     # The machine was at least as busy as the server on it.
     assert 0.0 < report["server_cpu"] <= (os.cpu_count() or 1) * report["machine_busy"] * 1.05

@@ -18,7 +18,7 @@ import threading
 from collections.abc import Callable
 from typing import Generic, Protocol, TypeVar
 
-from app.live.scheduler import LoopScheduler, Periodic, tune_interpreter
+from app.live.scheduler import LoopScheduler, Periodic, hold_cpus_awake, tune_interpreter
 from app.live.session import KINDS, Session
 from app.live.session_api import ServerFull, SessionError, SessionNotFound
 from app.live.snapshot import Snapshot
@@ -108,6 +108,7 @@ class SessionManager(SessionRegistry[Session]):
         if mode not in MODES:
             raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         tune_interpreter()
+        hold_cpus_awake()
         with self._lock:
             if len(self._sessions) + self._reserved >= self.cap:
                 raise ServerFull(

@@ -1,4 +1,5 @@
-"""The 1 kHz loop thread, its real-time priority and the interpreter tuning it needs.
+"""The 1 kHz loop thread, its real-time priority, and the interpreter's and the CPUs' tuning it
+needs.
 
 `LoopScheduler` knows nothing of sessions: it steps anything that implements `Periodic`.
 """
@@ -9,6 +10,7 @@ import functools
 import gc
 import math
 import os
+import struct
 import sys
 import threading
 import time
@@ -34,6 +36,9 @@ never delay a step that is due; real-time all the same, because each holds the G
 thread needs for a few microseconds at a time, and a holder that waits behind the servers' or
 the browsers' threads for a core keeps the loop waiting as long (a priority inversion:
 docs/soak.md, "The loops in processes of their own")."""
+CPU_LATENCY = "/dev/cpu_dma_latency"
+"""Linux's PM QoS request for the CPUs' wake-up latency (us, an int32 written to it), held as
+long as the file stays open."""
 LOOP_NICE = -10
 """Nice value of the loop thread (and of the helpers) where the real-time policy is not
 permitted but this is."""
@@ -179,6 +184,28 @@ def tune_interpreter() -> None:
     (the pass times are in docs/live.md, with the command that measures them)."""
     sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
     gc.freeze()
+
+
+_cpu_latency: list[int] = []
+"""The open CPU_LATENCY file of this process (at most one), kept open for its life."""
+
+
+def hold_cpus_awake() -> bool:
+    """Once per process, before its first session, where permitted (root): ask the kernel for
+    CPU idle states of no exit latency (0 us to CPU_LATENCY, as cyclictest does) for as long as
+    the process lives, so an idle CPU polls for work instead of halting, and a loop thread that
+    wakes runs at once. Measured in docs/live.md ("Idle CPUs"): on this VM a halted CPU's wake
+    made a 1 kHz sleep loop late by 0.47 ms at p99 and cost it 51 us of CPU a period, against
+    0.08 ms and 20 us. Returns whether it holds (False: not permitted, or no such file)."""
+    if _cpu_latency:
+        return True
+    try:
+        descriptor = os.open(CPU_LATENCY, os.O_WRONLY)
+    except OSError:
+        return False
+    os.write(descriptor, struct.pack("i", 0))
+    _cpu_latency.append(descriptor)
+    return True
 
 
 def parse_cpus(text: str) -> frozenset[int]:

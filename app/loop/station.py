@@ -72,10 +72,11 @@ class Station:
 
     @property
     def last(self) -> Command | None:
-        """The last period's `Command` (None before the first since the last reset)."""
-        if self._stepped and self.tick is not None:
-            return self.tick.command()
-        return self._last
+        """The last period's `Command` (None before the first since the last reset; after a
+        change of law, the new law's at rest where it is compiled)."""
+        if not self._stepped:
+            return None
+        return self._last if self.tick is None else self.tick.command()
 
     @property
     def s_near(self) -> float:
@@ -183,17 +184,21 @@ class Station:
     def _configure(self, law: Law | CompiledLaw) -> None:
         """Step `law` from now on, in a compiled period where it has one (bound to the same
         person, starting from the last position the law was given)."""
+        if self.tick is not None:
+            self._last_x = self.tick.last_x.copy()
         self.law = law
         self.tick = _compiled_period(self.robot, law, self.params.dt)
         if self.tick is not None:
             self.tick.bind_person(self._person)
             self.tick.last_x[:] = self._last_x
+            self.state = self.robot.measured  # type: ignore[attr-defined]
 
     def _sense(self) -> None:
         """Sense once (advancing the sensor); the state is the robot's live `measured` where
         a compiled period updates it in place."""
         state = self.robot.sense()
-        self.state = self.robot.measured if self.tick is not None else state  # type: ignore[attr-defined]
+        if self.tick is None:
+            self.state = state
 
     def _ran(self, ok: bool) -> None:
         """After a compiled period: the safety state, the clock."""
@@ -220,6 +225,7 @@ class Station:
         robot.command(command.v_s)
         self.t += self.params.dt
         self._last = command
+        self._stepped = True
         return command
 
 

@@ -65,8 +65,8 @@ ADDRESS, SHAPE = 0, 1
 # time (s), the period (s).
 F_PERSON, HANDLE, T_PERSON, T_ROW, PERIOD, INPUT_COUNT = 0, 3, 6, 7, 8, 9
 # Its integer arguments: the model's and data's addresses, the law's mode, the force's source,
-# whether the row is written; and what it reports: the reflex ok, a non-finite force met, a
-# loop of the person done, an invalid command.
+# whether the row is written; and what it reports: the reflex ok, the reflex tripped by a
+# non-finite person's force, a loop of the person done, an invalid command.
 MODEL, DATA, MODE, SOURCE, RECORD, SAFETY_OK, NONFINITE, LOOP_DONE, INVALID, INTS = range(10)
 GIVEN, PERSON = range(2)
 """Sources of the person's force: the INPUTS' F_PERSON (`Tick.given`), or the person's own
@@ -136,13 +136,14 @@ def _kernel(salt: int):
         finite = True
         for i in range(3):
             finite = finite and np.isfinite(f_person[i])
-        ints[NONFINITE] = not finite
+        ints[NONFINITE] = 0
         if finite:
             applied[:] = f_person
         else:
             applied[:] = 0.0
             if reflex[OK] != 0.0:  # Reflex.trip: the message is Python's
                 reflex[OK], reflex[CAUSE] = 0.0, NAMED
+                ints[NONFINITE] = 1
         ok = simulated.sense(
             _1(table, QPOS), _1(table, QVEL), _3(table, CHAIN_ROTATION),
             _2(table, CHAIN_TRANSLATION), x, _2(table, SENSE_ROTATION),
@@ -193,7 +194,6 @@ class Tick:
 
     def __init__(self, robot: Robot, law: CompiledLaw, period: float) -> None:
         self.robot = robot
-        self.law = law
         self.inputs = np.zeros(INPUT_COUNT)
         """F_PERSON, HANDLE, T_PERSON, T_ROW, PERIOD."""
         self.inputs[PERIOD] = period

@@ -16,8 +16,9 @@ Per session it reports, over the run, the real-time factor (steps run x dt / wal
 >= 0.99), the step lateness (p50, p99, peak in ms; p99 target < 0.5 ms), overruns and dropped
 steps, the trials ended, and the feedback stream's rate and longest gap; then, on every recorded
 sample: |v_s| <= v_max (its trial's parameter, m/s), every joint within the model's limits
-(rad), no NaN or infinity. Exit status 0 when every target and invariant holds, 1 otherwise, 2
-for bad arguments. See docs/soak.md.
+(rad), no NaN or infinity; and the time of a few downloads of one trial's samples.parquet made
+at the end of the run, every session still recording. Exit status 0 when every target and
+invariant holds, 1 otherwise, 2 for bad arguments. See docs/soak.md.
 """
 
 from __future__ import annotations
@@ -78,6 +79,9 @@ STOP_TIMEOUT = 30.0
 BENCH_STEPS = 5000
 """Steps `pbsc bench`'s loop_step_us is timed over, before the server starts and after it
 stopped (the CPU a session's period costs is given in those steps)."""
+EXPORTS = 5
+"""Downloads of the longest completed trial's samples.parquet at the end of the run, while
+every session is still in a trial (each timed)."""
 
 
 class SoakError(PbscError, RuntimeError):
@@ -169,6 +173,11 @@ class Client:
         self.base = base
 
     def call(self, method: str, path: str, body: dict | None = None) -> Any:
+        text = self.read(method, path, body)
+        return json.loads(text) if text else None
+
+    def read(self, method: str, path: str, body: dict | None = None) -> bytes:
+        """The response's body as it came."""
         data = None if body is None else json.dumps(body).encode()
         request = urllib.request.Request(
             self.base + path, data, method=method, headers={"Content-Type": "application/json"}
@@ -182,7 +191,7 @@ class Client:
             ) from None
         except OSError as error:
             raise SoakError(f"{method} {path}: {error}") from None
-        return json.loads(text) if text else None
+        return text
 
     async def acall(self, method: str, path: str, body: dict | None = None) -> Any:
         return await asyncio.to_thread(self.call, method, path, body)
@@ -284,9 +293,9 @@ async def _open_viser_tabs(viser_url: str, client: Client, tabs: int, folder: Pa
 
 async def _soak(
     client: Client, viser_url: str, sessions: int, seconds: float, viser_tabs: int, data: Path
-) -> tuple[list[SessionRun], float]:
-    """Create the sessions (the first `viser_tabs` Viser tabs), drive them for `seconds`, stop
-    their trials; (runs, wall s)."""
+) -> tuple[list[SessionRun], float, dict[str, Any]]:
+    """Create the sessions (the first `viser_tabs` Viser tabs), drive them for `seconds`, time
+    the exports (`_time_exports`), stop their trials; (runs, wall s, exports)."""
     runs: list[SessionRun] = []
     browser = None
     if viser_tabs:
@@ -325,6 +334,7 @@ async def _soak(
         for run in runs:
             run.end = await client.acall("GET", f"/api/sessions/{run.id}/state")
         wall = time.monotonic() - started
+        exports = await _time_exports(client)
         for run in runs:
             if run.end["trial_status"] == "running":
                 try:
@@ -340,7 +350,24 @@ async def _soak(
             playwright, chromium = browser
             await chromium.close()
             await playwright.stop()
-    return runs, wall
+    return runs, wall, exports
+
+
+async def _time_exports(client: Client) -> dict[str, Any]:
+    """EXPORTS downloads of the longest completed trial's samples.parquet, one after another,
+    while the sessions record: its rows and each download's wall time (s); {} if no trial has
+    completed."""
+    done = [t for t in await client.acall("GET", "/api/trials") if t["status"] == "completed"]
+    if not done:
+        return {}
+    trial = max(done, key=lambda t: t["samples_taken"])
+    path = f"/api/trials/{trial['id']}/samples.parquet"
+    seconds = []
+    for _ in range(EXPORTS):
+        start = time.perf_counter()
+        await asyncio.to_thread(client.read, "GET", path)
+        seconds.append(time.perf_counter() - start)
+    return {"trial_rows": trial["samples_taken"], "parquet_s": seconds}
 
 
 # The report -----------------------------------------------------------------------------------
@@ -449,6 +476,11 @@ def format_table(report: dict[str, Any]) -> str:
         "upper edge); "
         "invariants: |v_s| <= v_max, q in limits, finite"
     )
+    exports = report["exports"]
+    if exports:
+        times = ", ".join(f"{t:.2f}" for t in exports["parquet_s"])
+        lines.append(f"samples.parquet of a {exports['trial_rows']}-row trial, while they "
+                     f"recorded: {times} s")  # fmt: skip
     lines += [f"FAIL {failure}" for failure in report["failures"]]
     lines.append("ok" if report["ok"] else "FAILED")
     return "\n".join(lines)
@@ -492,7 +524,7 @@ def soak(
     load_start = os.getloadavg()
     idle_start, cpu_start, wall_start = _machine_idle(), _cpu_ticks(process.pid), time.time()
     try:
-        runs, wall = asyncio.run(
+        runs, wall, exports = asyncio.run(
             _soak(Client(base), viser_url, sessions, seconds, viser_tabs, data)
         )
         cpu_wall = time.time() - wall_start
@@ -530,6 +562,7 @@ def soak(
         "loop_step_us": step_us,
         "session_period_cpu_us": period_cpu_us,
         "session_period_cpu_steps": period_cpu_us / step_us,
+        "exports": exports,
         "targets": {"rtf": RTF_TARGET, "late_p99_ms": LATE_P99_TARGET_MS},
         "ok": not failures,
         "failures": failures,
