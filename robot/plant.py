@@ -69,8 +69,13 @@ def apply_at_site(force, site, com, xfrc):
     xfrc[3], xfrc[4], xfrc[5] = ly * fz - lz * fy, lz * fx - lx * fz, lx * fy - ly * fx
 
 
-LIBRARY = next(pathlib.Path(mujoco.__file__).parent.glob("libmujoco.so*"), None)
-"""The MuJoCo library the bindings load, which `advance` calls (None: not found)."""
+LIBRARY = next(
+    (f for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll")
+     for f in pathlib.Path(mujoco.__file__).parent.glob(pattern)),
+    None,
+)  # fmt: skip
+"""The MuJoCo library the bindings load, which `advance` calls (None: not found; every MuJoCo
+wheel has it beside the bindings, and robot/robot.py's kernels need it)."""
 if LIBRARY is not None:
     # the same file the bindings loaded: its symbols for the kernels, resolved by name, so that
     # numba's cache keeps no address of this process

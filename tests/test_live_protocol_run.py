@@ -16,12 +16,12 @@ import pytest
 
 from app.loop.conditions import (
     GROUP,
+    HANDS,
     LABELS,
     assign,
     assignment_from_json,
     balanced_latin_square,
 )
-from app.loop.trial import HANDS
 from app.tools.harness import DemoOptions
 from controller.params import MODES
 

@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 
 from app.cli import main
+from app.loop.conditions import HANDS
 from app.loop.samples import COLUMN, SAMPLE_COLUMNS, vector_columns
-from app.loop.trial import HANDS
 from app.recording.recorder import Recorder
 from controller import Circle
 from controller.params import MODES

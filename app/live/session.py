@@ -51,11 +51,12 @@ from app.live.session_api import HANDLE_REACH, InvalidInput, SessionError
 from app.live.snapshot import Snapshot
 from app.live.stats import LoopStats
 from app.live.trail import Trail
+from app.loop.conditions import HANDS
 from app.loop.person import Person, default_person
 from app.loop.samples import FACTOR_COLUMNS, SAMPLE_COLUMNS
 from app.loop.shapes import path_center
 from app.loop.station import ForearmSpring, Station
-from app.loop.trial import HANDS, TRIAL_LOOPS, Trial
+from app.loop.trial import TRIAL_LOOPS, Trial
 from app.recording.recorder import Recorder
 from controller import LawParams, ParameterError, Path
 from controller.params import DT, MODES

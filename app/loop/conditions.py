@@ -22,11 +22,15 @@ from __future__ import annotations
 import itertools
 import json
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
-from app.loop.trial import HANDS, Hand
 from controller.params import MODES
+
+Hand = Literal["dominant", "non-dominant"]
+"""The hand a trial is traced with."""
+HANDS: tuple[Hand, ...] = get_args(Hand)
 
 LABELS = ("A", "B", "C")
 """The neutral names a participant sees for the modes."""

@@ -72,7 +72,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from app.loop.trial import HANDS
+from app.loop.conditions import HANDS
 from controller.errors import PbscError
 from controller.params import DT, ParameterError, RangedParams, ranged
 from controller.paths import TWO_PI, Circle, Path

@@ -8,7 +8,7 @@ training (controller.metrics discards it).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Literal, get_args
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,9 +17,6 @@ if TYPE_CHECKING:  # a type only: the recording's reader imports this module, an
     from app.loop.person import Person
     from app.loop.station import Station
 
-Hand = Literal["dominant", "non-dominant"]
-"""The hand a trial is traced with."""
-HANDS: tuple[Hand, ...] = get_args(Hand)
 TRIAL_LOOPS = 4
 """Loops of a trial (the first is training, see controller.metrics)."""
 LOOP_MARGIN = 1e-3

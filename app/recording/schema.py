@@ -29,7 +29,7 @@ class TrialRow(NamedTuple):
     volunteer_id: str
     """The volunteer id the session was given at the trial's start."""
     hand: str
-    """'dominant' or 'non-dominant' (app.loop.trial.HANDS) as the session was told."""
+    """'dominant' or 'non-dominant' (app.loop.conditions.HANDS) as the session was told."""
     mode: str
     """'standalone', 'shared' or 'impedance' (controller.params.MODES)."""
     started_at: float

@@ -11,7 +11,7 @@ import pathlib
 from collections import Counter
 from dataclasses import dataclass
 
-from app.loop.trial import HANDS
+from app.loop.conditions import HANDS
 from app.recording.reader import Reader, ReadError, metric_params
 from app.study.order_effects import ProtocolData, from_database
 from app.study.trials import TrialRecord, record_from_rows

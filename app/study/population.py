@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from app.loop.conditions import HANDS
 from app.loop.person import PersonParams, non_dominant
-from app.loop.trial import HANDS
 from controller.errors import PbscError
 from controller.params import ParameterError
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from app.loop.trial import HANDS
+from app.loop.conditions import HANDS
 from app.study.blocks import Block, Figure, Heading, Html, Items, Markdown, Paragraph, Table, fmt
 from app.study.order_effects import ProtocolData, analyse
 from app.study.order_effects import blocks as protocol_blocks

@@ -20,7 +20,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from app.loop.trial import HANDS
+from app.loop.conditions import HANDS
 from app.study.trials import TrialRecord
 from controller.params import MODES, Mode
 

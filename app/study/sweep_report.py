@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from app.loop.trial import HANDS
+from app.loop.conditions import HANDS
 from app.study.blocks import Block, Figure, Heading, Html, Items, Markdown, Paragraph, Table, fmt
 from app.study.directions import DIRECTIONS, Tests, directions_held
 from app.study.grid import SEED, Cell

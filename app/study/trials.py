@@ -21,10 +21,11 @@ import numpy as np
 # the compiled period: its kernel compiles (or loads from the cache) here, once, before the workers
 # that step it start
 import app.loop.tick  # noqa: F401
+from app.loop.conditions import HANDS
 from app.loop.person import Person, PersonParams
 from app.loop.samples import SAMPLE_COLUMNS, trace_from_samples
 from app.loop.station import Station
-from app.loop.trial import HANDS, Trial
+from app.loop.trial import Trial
 from app.study.population import VolunteerSpec
 from controller.metrics import (
     MetricParams,

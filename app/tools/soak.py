@@ -45,7 +45,7 @@ import numpy as np
 from websockets.asyncio.client import connect
 
 from app.live.demo import DB_NAME, SESSIONS_PER_LOOP, add_shared_option, split_cpus
-from app.loop.trial import HANDS
+from app.loop.conditions import HANDS
 from app.recording.reader import Reader
 from app.tools.bench import loop_step_us
 from app.tools.harness import DemoNotStarted, DemoOptions, DemoProcess, start_demo, stop_demo

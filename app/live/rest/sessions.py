@@ -24,8 +24,8 @@ from app.live.session_api import (
     Sessions,
 )
 from app.live.snapshot import SNAPSHOT_FIELDS, Snapshot, field_docs, json_types, to_json
+from app.loop.conditions import Hand
 from app.loop.shapes import Shape, points_path, shaped_path
-from app.loop.trial import Hand
 from controller import LawParams, ParameterError
 from controller.params import Mode
 

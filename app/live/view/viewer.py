@@ -34,8 +34,8 @@ from app.live.snapshot import Snapshot
 from app.live.view.experimenter import StudyPanel
 from app.live.view.panel import CHART_EVERY, VIEW_RATE_HZ, Charts, FeedbackPanel, css
 from app.live.view.scene import ARROWS, SessionScene
+from app.loop.conditions import HANDS
 from app.loop.shapes import SHAPES, shaped_path, spec_path
-from app.loop.trial import HANDS
 from controller import LawParams, ParameterError
 from controller.params import MODES
 from robot.look import Look, look
