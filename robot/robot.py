@@ -99,7 +99,7 @@ class Robot:
         path = resolve_model(model)
         self.plant = Plant(path, sensor)
         self.kinematics = Kinematics(path)
-        """Kinematics at the measured configuration (updated by `sense`)."""
+        """The FR3's kinematics (pinocchio); `sense` computes with its `chain`."""
         self.interface = CartesianVelocityInterface(Kinematics(path), interface)
         self.reflex = Reflex(reflex)
         self.kinematics.update(HOME_Q)

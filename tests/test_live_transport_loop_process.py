@@ -233,16 +233,16 @@ def watched(request):
 
 
 def fault_once(session: Session, fault) -> None:
-    """The session's robot runs `fault` in its next command, once."""
-    robot = session.station.robot
-    command = robot.command
+    """The session runs `fault` in its next control period, once (before the period's step,
+    which is one compiled call on the simulated FR3)."""
+    step = session._step
 
-    def faulty(v: np.ndarray) -> None:
-        robot.command = command  # type: ignore[method-assign]
+    def faulty() -> None:
+        session._step = step  # type: ignore[method-assign]
         fault()
-        command(v)
+        step()
 
-    robot.command = faulty  # type: ignore[method-assign]
+    session._step = faulty  # type: ignore[method-assign]
 
 
 def assert_stopped_until_recover(sessions: list[Session], reason: str) -> None:
@@ -307,12 +307,11 @@ def test_a_step_that_raises_stops_its_session_alone_and_the_others_go_on(watched
 @pytest.mark.parametrize("watched", [math.inf], indirect=True)
 def test_a_step_that_raises_every_period_leaves_the_other_session_stepping(watched):
     manager, (other, faulty) = watched
-    robot = faulty.station.robot
 
-    def broken(v: np.ndarray) -> None:
+    def broken() -> None:
         raise RuntimeError("broken for good")
 
-    robot.command = broken  # type: ignore[method-assign]
+    faulty._step = broken  # type: ignore[method-assign]
     wait_until(lambda: not faulty.snapshot().safety_ok, 30.0, "the faulty session stopped")
     trips, steps = manager.watchdog.trips, other.snapshot().steps
     wait_until(lambda: other.snapshot().steps > steps + 500, 30.0, "500 more steps of the other")

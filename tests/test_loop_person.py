@@ -89,8 +89,8 @@ def closed_loop(params: PersonParams, mode: str, seconds: float, law: LawParams 
     for _ in range(round(seconds * 1000)):
         state = station.state
         station.step(person.force(station.t, state.x, state.xd))
-        xs.append(station.state.x)
-        fs.append(station.state.f)
+        xs.append(station.state.x.copy())  # the state's arrays are live (Station.state)
+        fs.append(station.state.f.copy())
     assert station.state.safety_ok
     return station, np.array(xs), np.array(fs)
 

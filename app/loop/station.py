@@ -28,7 +28,7 @@ from controller.paths import study_circle
 if TYPE_CHECKING:  # types only: importing the station does not load MuJoCo
     from app.loop.person import Person
     from app.loop.tick import Tick
-    from robot.seam import Arm
+    from robot.seam import Arm, RobotState
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,6 +61,10 @@ class Station:
         self.t = 0.0
         self.tick: Tick | None = None
         """The compiled period, where the robot and the law have one (app/loop/tick.py)."""
+        self.state: RobotState
+        """The last period's measurements. Under a compiled period its arrays are the robot's
+        own, updated in place by every period (as `Kinematics`' are by each update): copy what
+        is kept across periods."""
         self._person: Person | None = None
         self._last_x = robot.ee_home.copy()
         self._configure(station_law(mode, self.params, self.path))
