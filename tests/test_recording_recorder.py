@@ -9,6 +9,7 @@ import os
 import signal
 import sqlite3
 import subprocess
+import threading
 import time
 from contextlib import closing
 from pathlib import Path
@@ -21,7 +22,7 @@ from conftest import wait_until
 from app.live.manager import SessionManager
 from app.loop.samples import SAMPLE_COLUMNS
 from app.recording.protocol_schema import STUDY_SCHEMA
-from app.recording.recorder import Recorder, RecordingUnavailable, metrics_of
+from app.recording.recorder import Recorder, RecordingUnavailable, metrics_of, open_database
 from app.study.database import load_db
 from app.tools.harness import DemoOptions, start_demo
 from controller import Circle, LawParams
@@ -90,6 +91,32 @@ def test_schema_is_exactly_the_studys(tmp_path):
         (name, "REAL") for name in SAMPLE_COLUMNS
     ]
     assert db.execute("PRAGMA journal_mode").fetchone() == ("wal",)
+
+
+def test_processes_opening_one_new_database_together_all_record(tmp_path):
+    """The demo's loop processes open one new database as they start, together. Switching it to
+    WAL fails at once for all but one ('database is locked', no busy wait: 19 of 200 rounds of 4
+    bare connections here); each must still open it, in WAL mode, next id 1."""
+    for round_ in range(100):
+        db_path = tmp_path / f"new{round_}.sqlite3"
+        start = threading.Barrier(4)
+        opened: list[int | Exception] = []
+
+        def open_together(path=db_path, start=start, opened=opened) -> None:
+            start.wait()
+            try:
+                opened.append(open_database(path))
+            except sqlite3.Error as error:
+                opened.append(error)
+
+        threads = [threading.Thread(target=open_together) for _ in range(4)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        assert opened == [1, 1, 1, 1], f"round {round_}: {opened}"
+        with closing(sqlite3.connect(db_path)) as db:
+            assert db.execute("PRAGMA journal_mode").fetchone() == ("wal",)
 
 
 def _layout(db_path) -> list[tuple]:

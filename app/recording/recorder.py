@@ -60,6 +60,7 @@ from app.recording.schema import (
     SET_METRICS,
     SET_SAMPLES_TAKEN,
     TRIALS_TABLE_INFO,
+    WAL_MODE,
     TrialRow,
 )
 from controller import Path, path_from_dict
@@ -68,6 +69,9 @@ from controller.metrics import MetricParams, trial_metrics
 
 WRITER_NICE = 10
 """The writer process's nice increment: it yields the cores to the live loops."""
+BUSY_TIMEOUT = 5.0
+"""Wall time (s) opening the database waits for another connection's lock (sqlite3's own
+default busy timeout)."""
 WRITER_START_TIMEOUT = 30.0
 """Wall time (s) a new recorder waits for its writer process to be up."""
 
@@ -316,26 +320,8 @@ class Recorder(RecordedTrials):
         self.on_status()
 
     def _open(self, db_path: FilePath) -> None:
-        """Create or check the database, bring an earlier layout up to date, mark trials a
-        killed server left 'running' as 'interrupted' and take the next trial id; the writer
-        process then opens it again."""
-        db_path.parent.mkdir(parents=True, exist_ok=True)
-        with closing(sqlite3.connect(db_path, isolation_level=None)) as db:
-            db.execute("PRAGMA journal_mode=WAL")
-            db.executescript(SCHEMA)
-            columns = [row[1] for row in db.execute(SAMPLES_TABLE_INFO)][2:]
-            if columns != list(SAMPLE_COLUMNS):
-                # Another version's samples: refuse to write rather than mix or alter them.
-                raise sqlite3.DatabaseError(
-                    "its samples table has other columns than this pbsc records; "
-                    "give another data folder"
-                )
-            db.execute("BEGIN IMMEDIATE")
-            _add_columns(db)
-            _mark_interrupted(db)
-            db.execute("COMMIT")
-            (last,) = db.execute(LAST_TRIAL_ID).fetchone()
-        self.trial_ids.start_at_least(last + 1)
+        """`open_database`, then take its next trial id; the writer process opens it again."""
+        self.trial_ids.start_at_least(open_database(db_path))
         self._apply(Status(True, f"recording to {db_path}"))
 
     # Recorder threads: to and from the writer process -----------------------------------------
@@ -375,6 +361,48 @@ class Recorder(RecordedTrials):
                         self._apply(reply)
                     case Answer(token=token):
                         self._answers.pop(token)(reply)
+
+
+def open_database(db_path: FilePath) -> int:
+    """Create or check the database at `db_path` (in WAL mode), bring an earlier layout up to
+    date and mark trials a killed server left 'running' as 'interrupted'; its next free trial
+    id. Safe to call from several processes at once on one new database (the demo's loop
+    processes each open it as they start)."""
+    db_path.parent.mkdir(parents=True, exist_ok=True)
+    with closing(sqlite3.connect(db_path, isolation_level=None, timeout=BUSY_TIMEOUT)) as db:
+        _use_wal(db)
+        db.executescript(SCHEMA)
+        columns = [row[1] for row in db.execute(SAMPLES_TABLE_INFO)][2:]
+        if columns != list(SAMPLE_COLUMNS):
+            # Another version's samples: refuse to write rather than mix or alter them.
+            raise sqlite3.DatabaseError(
+                "its samples table has other columns than this pbsc records; "
+                "give another data folder"
+            )
+        db.execute("BEGIN IMMEDIATE")
+        _add_columns(db)
+        _mark_interrupted(db)
+        db.execute("COMMIT")
+        (last,) = db.execute(LAST_TRIAL_ID).fetchone()
+    return int(last) + 1
+
+
+def _use_wal(db: sqlite3.Connection) -> None:
+    """Put the database in WAL mode. Switching a new database to it takes a lock that SQLite's
+    busy handler does not wait for: while another connection switches it, the statement fails
+    at once with 'database is locked' (found when the demo's loop processes opened one new
+    database together: one in about ten such starts recorded nothing). So it is tried again,
+    for up to BUSY_TIMEOUT."""
+    deadline = time.monotonic() + BUSY_TIMEOUT
+    while True:
+        try:
+            db.execute(WAL_MODE)
+            return
+        except sqlite3.OperationalError as error:
+            busy = getattr(error, "sqlite_errorcode", None) == sqlite3.SQLITE_BUSY
+            if not busy or time.monotonic() > deadline:
+                raise
+        time.sleep(0.01)
 
 
 def _add_columns(db: sqlite3.Connection) -> None:

@@ -71,6 +71,8 @@ CREATE TABLE IF NOT EXISTS samples(trial_id INTEGER, k INTEGER, {_COLUMNS_SQL});
 CREATE INDEX IF NOT EXISTS samples_by_trial ON samples(trial_id, k);
 """
 """Creates the tables and the index where they do not exist yet (a script)."""
+WAL_MODE = "PRAGMA journal_mode=WAL"
+"""What a recorded database runs in: readers read while the writers write."""
 ADDED_COLUMNS = {"loops": "INTEGER", "samples_taken": "INTEGER"}
 """The trials' columns added since the first layout, with their types."""
 TRIALS_TABLE_INFO = "PRAGMA table_info(trials)"
