@@ -183,6 +183,14 @@ def _step(v, jac, error, limits, gains, bounds, state, q, qd, factor, twist, dt)
     return invalid
 
 
+@njit("void(f8[::1], f8[:, ::1])", cache=True)
+def hold(qd_target, state):
+    """Stop at once: zero joint velocity target and commanded velocities (the rate limits
+    restart from rest); the joint target stays where it is."""
+    qd_target[:] = 0.0
+    state[:, :] = 0.0
+
+
 ADVANCE = (
     "b1(f8[::1], f8[:, :, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1],"
     " f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1],"
@@ -278,9 +286,8 @@ class CartesianVelocityInterface:
         self.rotation_reference[:] = self.kinematics.rotation
 
     def hold(self) -> None:
-        """Stop at once: zero velocity, the joint target stays where it is."""
-        self.qd_target[:] = 0.0
-        self._state[:] = 0.0
+        """Stop at once: zero velocity, the joint target stays where it is (`hold`)."""
+        hold(self.qd_target, self._state)
 
     @property
     def commanded_velocity(self) -> np.ndarray:

@@ -2,8 +2,9 @@
 reflex, one implementation of the robot seam (`robot.seam.Arm`).
 
 Order per 1 ms control step: `apply_person_force(f)`; `s = sense()`; `v = law(s.x, s.f)`;
-`command(v)`. `sense` and `command` are each one compiled kernel (`sense`, `command`), which a
-compiled loop step can call in turn (app/loop/compiled.py) on `sense_args` and `command_args`.
+`command(v)`. `sense` and `command` are each one compiled kernel (`sense`, `command`, which
+is `steer` then the plant's step), which a compiled period calls in turn (app/loop/tick.py) on
+`sense_args` and `command_args`.
 """
 
 import math
@@ -27,6 +28,11 @@ SENSE = (
     " f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], i8[::1],"
     " f8[::1], f8[::1], f8[::1], f8[::1])"
 )
+STEER = (
+    "b1(f8[::1], f8[::1], f8[:, :, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[:, ::1],"
+    " f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1],"
+    " f8[::1], f8[:, ::1], f8[::1], f8)"
+)
 COMMAND = (
     "b1(f8[::1], f8[::1], f8[:, :, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[:, ::1],"
     " f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1],"
@@ -34,9 +40,12 @@ COMMAND = (
     " f8[::1])"
 )
 
+STEER_ARGS = 18
+"""The arguments of `steer` after `v`: the reflex's state, the interface's and the period."""
+
 
 def _kernels(salt: int):
-    """`sense` and `command`, keyed on the kernels they compile in (robot/kernels.py)."""
+    """`sense` and `steer`, keyed on the kernels they compile in (robot/kernels.py)."""
 
     def sense(qpos, qvel, chain_rotation, chain_translation, x, rotation, jacobian, xd, q, qd,
               force, filtered, bias, constants, walk, noise, cursors, drift, f, limits,
@@ -56,33 +65,54 @@ def _kernels(salt: int):
         sensor.measure(force, filtered, bias, constants, walk, noise, cursors, drift, f)
         return safety.check(f, xd, limits, reflex)
 
-    def command(v, reflex, chain_rotation, chain_translation, position, rotation, jacobian,
-                reference, scratch, error, limits, gains, bounds, state, q_target, qd_target,
-                factor, twist, dt, model, data, ctrl, lead, force, site, com, xfrc):  # fmt: skip
-        """`Robot.command`: the interface's step toward `v` (`robot.interface.advance`, from
-        chain_rotation to dt) while the `reflex` is ok, else a hold, then the plant's step to
-        the joint targets (`robot.plant.advance`, from model on); returns whether v was
-        invalid."""
+    def steer(v, reflex, chain_rotation, chain_translation, position, rotation, jacobian,
+              reference, scratch, error, limits, gains, bounds, state, q_target, qd_target,
+              factor, twist, dt):  # fmt: skip
+        """The joint targets of `Robot.command`: the interface's step toward `v`
+        (`robot.interface.advance`, from chain_rotation to dt) while the `reflex` is ok, else
+        a hold (`robot.interface.hold`); returns whether v was invalid."""
         assert salt
-        invalid = False
         if reflex[OK] != 0.0:
-            invalid = interface.advance(
+            return interface.advance(
                 v, chain_rotation, chain_translation, position, rotation, jacobian, reference,
                 scratch, error, limits, gains, bounds, state, q_target, qd_target, factor, twist,
                 dt,
             )  # fmt: skip
-        else:
-            qd_target[:] = 0.0
-            state[:, :] = 0.0
+        interface.hold(qd_target, state)
+        return False
+
+    return njit(SENSE, cache=True)(sense), njit(STEER, cache=True)(steer)
+
+
+_SALT = sources_digest(
+    "robot.kinematics", "robot.sensor", "robot.safety", "robot.interface", "robot.plant"
+)  # fmt: skip
+sense, steer = _kernels(_SALT)
+
+
+def _command_kernel(salt: int):
+    """`command`, keyed as `sense` and `steer` (it calls `steer`: a module global, which numba's
+    cache keys on, where a closure over a kernel is compiled again at every import)."""
+
+    def command(v, reflex, chain_rotation, chain_translation, position, rotation, jacobian,
+                reference, scratch, error, limits, gains, bounds, state, q_target, qd_target,
+                factor, twist, dt, model, data, ctrl, lead, force, site, com, xfrc):  # fmt: skip
+        """`Robot.command` on a plant that steps in a kernel: `steer` (its arguments to dt),
+        then the plant's step to the joint targets (`robot.plant.advance`, from model on);
+        returns whether v was invalid."""
+        assert salt
+        invalid = steer(
+            v, reflex, chain_rotation, chain_translation, position, rotation, jacobian,
+            reference, scratch, error, limits, gains, bounds, state, q_target, qd_target, factor,
+            twist, dt,
+        )  # fmt: skip
         plant.advance(model, data, ctrl, lead, q_target, qd_target, force, site, com, xfrc)
         return invalid
 
-    return njit(SENSE, cache=True)(sense), njit(COMMAND, cache=True)(command)
+    return njit(COMMAND, cache=True)(command)
 
 
-sense, command = _kernels(sources_digest(
-    "robot.kinematics", "robot.sensor", "robot.safety", "robot.interface", "robot.plant"
-))  # fmt: skip
+command = _command_kernel(_SALT)
 
 
 class Robot:
@@ -136,7 +166,8 @@ class Robot:
         """The arguments of the `sense` kernel for this robot."""
         self.command_args = (self.reflex.state, *self.interface.advance_args, DT,
                              *p.advance_args, p.person_force, *p.site_args)  # fmt: skip
-        """The arguments of the `command` kernel after `v`, for this robot (`plant.direct`)."""
+        """The arguments of the `command` kernel after `v`, for this robot (`plant.direct`);
+        the first STEER_ARGS are `steer`'s."""
         self.reset()
 
     def reset(self, q: np.ndarray = HOME_Q) -> None:
@@ -173,12 +204,12 @@ class Robot:
         """Apply the desired EE linear velocity (m/s, (3,)) for one 1 ms plant step; in the
         error state the robot holds its joint target at zero velocity instead."""
         v = np.ascontiguousarray(v, dtype=float)
+        if v.shape != (3,):  # the kernels do not check their indices
+            raise ValueError(f"v must be a 3-vector (m/s), got shape {v.shape}")
         if self.plant.direct:
             self.interface.invalid_input = command(v, *self.command_args)
-        elif self.reflex.ok:
-            self.plant.step(*self.interface.step(v))
         else:
-            self.interface.hold()
+            self.interface.invalid_input = steer(v, *self.command_args[:STEER_ARGS])
             self.plant.step(self.interface.q_target, self.interface.qd_target)
 
     def recover(self) -> None:

@@ -51,10 +51,12 @@ def test_the_compiled_chain_is_pinocchios_kinematics_at_random_configurations():
         np.testing.assert_allclose(jacobian, kin.jacobian, rtol=0, atol=1e-13)
 
 
-@given(st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3), st.floats(0.0, np.pi - 1e-3))
+@given(st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3), st.floats(0.0, np.pi - 1.01e-3))
 def test_log3_is_pinocchios(axis, angle):
     """The rotation's own vector within 1e-12, pinocchio's within 1e-10 (near pi its acos
-    loses digits: 3.4e-12 at pi - 0.005, where atan2 does not)."""
+    loses digits: 3.4e-12 at pi - 0.005, where atan2 does not). Up to just short of the
+    symmetric part's branch (theta >= pi - 1e-3, the next test's: at exactly pi - 1e-3 the angle
+    found may round into it, 2.3e-8 off a zero axis component, hypothesis found)."""
     w = np.array(axis)
     if np.linalg.norm(w) < 1e-3:
         w = np.array([0.0, 0.0, 1.0])

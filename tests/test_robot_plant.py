@@ -11,6 +11,7 @@ from controller.params import DT
 from robot.model import BUNDLED_PATH, HOME_Q
 from robot.params import FORCE_DEADBAND, FR3_SENSOR, SENSORS, FrankaParams, SensorParams
 from robot.plant import Plant, _direct
+from robot.robot import Robot
 from robot.sensor import NOISE_BLOCK, ForceSensor, apply_deadband
 
 
@@ -189,3 +190,30 @@ def test_the_compiled_step_integrates_exactly_as_the_bindings(plant):
             p.step(q, np.full(7, 0.1))
     np.testing.assert_array_equal(plant.data.qpos, other.data.qpos)
     np.testing.assert_array_equal(plant.data.qvel, other.data.qvel)
+
+
+def test_a_robot_commands_alike_in_one_kernel_and_through_the_bindings():
+    """`Robot.command` on a plant stepped in its kernel and on one stepped through the bindings
+    (a model with contacts, as the menagerie's): the same joint states, bit for bit, through
+    moves, an invalid command and a hold after the reflex trips."""
+    robots = [Robot(), Robot()]
+    robots[1].plant.direct = False
+    v = np.array([0.05, -0.03, 0.02])
+    for robot in robots:
+        for k in range(300):
+            robot.sense()
+            robot.command(np.array([math.nan, 0.0, 0.0]) if k == 100 else v)
+            assert robot.interface.invalid_input == (k == 100)
+            if k == 200:
+                robot.stop("a test's stop")
+    kernel, bindings = robots
+    np.testing.assert_array_equal(kernel.plant.data.qpos, bindings.plant.data.qpos)
+    np.testing.assert_array_equal(kernel.plant.data.qvel, bindings.plant.data.qvel)
+    np.testing.assert_array_equal(kernel.interface.q_target, bindings.interface.q_target)
+    assert not kernel.interface.qd_target.any() and not bindings.interface.qd_target.any()
+
+
+def test_a_command_that_is_not_a_3_vector_is_refused_by_name():
+    robot = Robot()
+    with pytest.raises(ValueError, match="3-vector"):
+        robot.command(np.zeros(2))
