@@ -19,7 +19,7 @@ import pytest
 from app import __version__
 from app.cli import SUBCOMMANDS, HelpFormatter, main
 from app.live.demo import DB_NAME
-from app.tools.harness import free_port, printed_demo
+from app.tools.harness import DemoNotStarted, free_port, printed_demo
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -115,6 +115,13 @@ def test_the_demo_prints_the_addresses_it_serves(tmp_path):
         assert printed.api == f"http://127.0.0.1:{api}"
         assert httpx.get(printed.viser, timeout=10).status_code == 200
         assert httpx.get(f"{printed.api}/feedback", timeout=10).status_code == 200
+
+
+def test_a_demo_that_never_says_it_serves_is_stopped_with_what_it_printed():
+    command = [sys.executable, "-c", "import time; print('compiling', flush=True); time.sleep(60)"]
+    with pytest.raises(DemoNotStarted, match=r"(?s)within 1.0 s \(a liveness bound\).*compiling"):
+        with printed_demo(command, timeout=1.0):
+            pass
 
 
 @pytest.mark.parametrize("flag", ["--api-port", "--viser-port"])

@@ -24,6 +24,10 @@ pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ("controller", "robot", "app", "pyproject.toml", "README.md")
+FIRST_START = 600.0
+"""Liveness bound (s) of the installed demo's first start: with no numba cache beside the
+installed sources yet, it compiles the 1 kHz period's kernels first (about 30 s of CPU on the
+2-core machine, over 60 s of wall time beside a `pbsc soak`, docs/live.md)."""
 
 
 def parent_site_packages() -> list[str]:
@@ -72,7 +76,7 @@ def test_a_wheel_installed_in_a_fresh_venv_serves_the_feedback_and_viser_pages(t
     assert Path(where[1]).is_file()
     command = [env_dir / "bin" / "pbsc", "demo", "--viser-port", str(free_port()),
                "--api-port", str(free_port()), "--data", tmp_path / "data"]  # fmt: skip
-    with printed_demo(command, cwd=tmp_path) as (_, printed):
+    with printed_demo(command, cwd=tmp_path, timeout=FIRST_START) as (_, printed):
         page = httpx.get(f"{printed.api}/feedback", timeout=10)
         assert page.status_code == 200 and "feedback.js" in page.text
         script = httpx.get(f"{printed.api}/assets/feedback.js", timeout=10)

@@ -187,7 +187,8 @@ def printed_demo(
 ) -> Iterator[tuple[subprocess.Popen, Printed]]:
     """Run `command` (a `pbsc demo ...`, e.g. an installed wheel's) in `cwd`, wait for its
     READY_LINE and read the addresses it printed; on leaving, SIGTERM (stop_demo, 20 s).
-    DemoNotStarted if it exits first; queue.Empty if it prints nothing for `timeout` (s)."""
+    DemoNotStarted if it exits first, or has not printed READY_LINE within `timeout` (s; it is
+    then stopped)."""
     process = subprocess.Popen(
         [str(part) for part in command], cwd=cwd, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True,
@@ -205,7 +206,15 @@ def printed_demo(
     try:
         deadline = time.monotonic() + timeout
         while not seen or seen[-1] != READY_LINE:
-            line = lines.get(timeout=max(0.0, deadline - time.monotonic()))
+            try:
+                line = lines.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                stop_demo(process, signal.SIGTERM, 20.0)
+                raise DemoNotStarted(
+                    f"no {READY_LINE!r} within {timeout} s (a liveness bound); stopped; it "
+                    "printed:\n" + "\n".join(seen),
+                    process.wait(),
+                ) from None
             if line is None:
                 raise DemoNotStarted("the demo exited: " + "\n".join(seen), process.wait())
             seen.append(line)
