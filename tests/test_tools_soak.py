@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,14 +171,7 @@ def test_a_server_killed_during_the_run_ends_the_soak_with_its_status(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-
-        def server_pid() -> int | None:
-            found = subprocess.run(
-                ["pgrep", "-P", str(soak.pid), "-f", "app.cli demo"], capture_output=True, text=True
-            ).stdout.split()
-            return int(found[0]) if found else None
-
-        server = wait_until(server_pid, 60.0, "the soak's server")
+        server = wait_until(lambda: _server_of(soak.pid), 60.0, "the soak's server")
         log = tmp_path / "server.log"
         wait_until(
             lambda: READY_LINE in (log.read_text() if log.exists() else ""), 60.0,
@@ -190,3 +184,35 @@ def test_a_server_killed_during_the_run_ends_the_soak_with_its_status(tmp_path):
         soak.kill()
     assert soak.returncode == 1 and "Traceback" not in err, err
     assert "soak failed:" in err and "the server had exited (status -9)" in err, err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_soak_stopped_by_a_signal_stops_its_server(tmp_path, sig):
+    soak = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "soak", "--sessions", "1", "--minutes", "2",
+         "--data", str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        server = wait_until(lambda: _server_of(soak.pid), 60.0, "the soak's server")
+        log = tmp_path / "server.log"
+        wait_until(
+            lambda: READY_LINE in (log.read_text() if log.exists() else ""), 60.0,
+            "the soak's server to come up",
+        )  # fmt: skip
+        soak.send_signal(sig)
+        out, err = soak.communicate(timeout=60)
+    finally:
+        soak.kill()
+    assert soak.returncode == 130 and "Traceback" not in err, err
+    assert "stopped before the end; its server was stopped" in err, err
+    assert not Path(f"/proc/{server}").exists(), "the soak's server outlived it"
+
+
+def _server_of(soak: int) -> int | None:
+    """The pid of the `pbsc demo` the soak `soak` (a pid) started, if it runs."""
+    found = subprocess.run(
+        ["pgrep", "-P", str(soak), "-f", "app.cli demo"], capture_output=True, text=True
+    ).stdout.split()
+    return int(found[0]) if found else None

@@ -143,10 +143,14 @@ def start_demo(
     )
     demo = DemoProcess(process, options)
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and process.poll() is None:
-        if answers(demo.base):
-            return demo
-        time.sleep(0.1)
+    try:
+        while time.monotonic() < deadline and process.poll() is None:
+            if answers(demo.base):
+                return demo
+            time.sleep(0.1)
+    except BaseException:  # interrupted while it starts (Ctrl-C): it does not outlive the caller
+        stop_demo(process, signal.SIGTERM, 10.0)
+        raise
     exited = process.poll() is not None
     status = stop_demo(process, signal.SIGTERM, 10.0)
     said = process.communicate()[0] if output == subprocess.PIPE else None

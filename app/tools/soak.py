@@ -520,10 +520,10 @@ def soak(
     )  # fmt: skip
     process, base, viser_url = demo.process, demo.base, demo.viser
     assert viser_url is not None  # with Viser
-    loops = sum(_is_loop_process(child) for child in _children(process.pid))
-    load_start = os.getloadavg()
-    idle_start, cpu_start, wall_start = _machine_idle(), _cpu_ticks(process.pid), time.time()
     try:
+        loops = sum(_is_loop_process(child) for child in _children(process.pid))
+        load_start = os.getloadavg()
+        idle_start, cpu_start, wall_start = _machine_idle(), _cpu_ticks(process.pid), time.time()
         runs, wall, exports = asyncio.run(
             _soak(Client(base), viser_url, sessions, seconds, viser_tabs, data)
         )
@@ -603,6 +603,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def run(args: argparse.Namespace) -> int:
     if not 1 <= args.sessions <= 16:
         print(f"pbsc soak: --sessions = {args.sessions} is out of range [1, 16]", file=sys.stderr)
@@ -644,6 +648,9 @@ def run(args: argparse.Namespace) -> int:
                     f"pbsc soak: {data / DB_NAME} exists; give a new --data folder", file=sys.stderr
                 )
                 return 2
+        # SIGTERM stops the soak as Ctrl-C does, so that its server is stopped too (the default
+        # action would end this process alone, the server and its sessions running on).
+        signal.signal(signal.SIGTERM, _interrupt)
         try:
             report = soak(
                 args.sessions, 60.0 * args.minutes, args.model, data, args.viser_tabs,
@@ -652,5 +659,8 @@ def run(args: argparse.Namespace) -> int:
         except SoakError as error:
             print(f"soak failed: {error}", file=sys.stderr)
             return 1
+        except KeyboardInterrupt:
+            print("pbsc soak: stopped before the end; its server was stopped", file=sys.stderr)
+            return 130
     print(json.dumps(report, indent=2) if args.json else format_table(report), flush=True)
     return 0 if report["ok"] else 1
