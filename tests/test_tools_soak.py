@@ -3,6 +3,7 @@ a short real soak whose report is read back (docs/soak.md)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -10,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -165,23 +167,10 @@ def test_short_soak_reports_every_session_and_checks_its_samples(tmp_path):
 
 @pytest.mark.slow
 def test_a_server_killed_during_the_run_ends_the_soak_with_its_status(tmp_path):
-    soak = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "soak", "--sessions", "1", "--minutes", "2",
-         "--data", str(tmp_path)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        server = wait_until(lambda: _server_of(soak.pid), 60.0, "the soak's server")
-        log = tmp_path / "server.log"
-        wait_until(
-            lambda: READY_LINE in (log.read_text() if log.exists() else ""), 60.0,
-            "the soak's server to come up",
-        )  # fmt: skip
+    with _soak_serving(tmp_path) as (soak, server):
         time.sleep(5)  # the sessions exist and are driven
         os.kill(server, signal.SIGKILL)
         out, err = soak.communicate(timeout=60)
-    finally:
-        soak.kill()
     assert soak.returncode == 1 and "Traceback" not in err, err
     assert "soak failed:" in err and "the server had exited (status -9)" in err, err
 
@@ -189,25 +178,33 @@ def test_a_server_killed_during_the_run_ends_the_soak_with_its_status(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_soak_stopped_by_a_signal_stops_its_server(tmp_path, sig):
+    with _soak_serving(tmp_path) as (soak, server):
+        soak.send_signal(sig)
+        out, err = soak.communicate(timeout=60)
+    assert soak.returncode == 130 and "Traceback" not in err, err
+    assert "stopped before the end; its server was stopped" in err, err
+    assert not Path(f"/proc/{server}").exists(), "the soak's server outlived it"
+
+
+@contextlib.contextmanager
+def _soak_serving(data: Path) -> Iterator[tuple[subprocess.Popen, int]]:
+    """A 1-session, 2-minute `pbsc soak` into `data` (output piped), once its server has come
+    up: the soak and its server's pid; the soak is killed on leaving if it still runs."""
     soak = subprocess.Popen(
         [sys.executable, "-m", "app.cli", "soak", "--sessions", "1", "--minutes", "2",
-         "--data", str(tmp_path)],
+         "--data", str(data)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         server = wait_until(lambda: _server_of(soak.pid), 60.0, "the soak's server")
-        log = tmp_path / "server.log"
+        log = data / "server.log"
         wait_until(
             lambda: READY_LINE in (log.read_text() if log.exists() else ""), 60.0,
             "the soak's server to come up",
         )  # fmt: skip
-        soak.send_signal(sig)
-        out, err = soak.communicate(timeout=60)
+        yield soak, server
     finally:
         soak.kill()
-    assert soak.returncode == 130 and "Traceback" not in err, err
-    assert "stopped before the end; its server was stopped" in err, err
-    assert not Path(f"/proc/{server}").exists(), "the soak's server outlived it"
 
 
 def _server_of(soak: int) -> int | None:
