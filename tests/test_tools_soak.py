@@ -179,6 +179,7 @@ def test_a_server_killed_during_the_run_ends_the_soak_with_its_status(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_soak_stopped_by_a_signal_stops_its_server(tmp_path, sig):
     with _soak_serving(tmp_path) as (soak, server):
+        time.sleep(5)  # the sessions exist and are driven
         soak.send_signal(sig)
         out, err = soak.communicate(timeout=60)
     assert soak.returncode == 130 and "Traceback" not in err, err

@@ -313,6 +313,7 @@ async def _soak(
         asyncio.create_task(_consume_feedback(f"{ws_base}/ws/sessions/{run.id}", run))
         for run in runs
     ]
+    drivers: asyncio.Future[Any] | None = None
     try:
         for run in runs:
             run.start = await client.acall("GET", f"/api/sessions/{run.id}/state")
@@ -342,10 +343,11 @@ async def _soak(
                 except Refused as error:  # 409: it completed since its state was read
                     if error.status != 409:
                         raise
-    finally:
-        for reader in readers:
-            reader.cancel()
-        await asyncio.gather(*readers, return_exceptions=True)
+    finally:  # every task ended and its outcome taken, also when the run is cancelled (Ctrl-C)
+        tasks: list[asyncio.Future[Any]] = [*readers, *([drivers] if drivers else [])]
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
         if browser is not None:
             playwright, chromium = browser
             await chromium.close()
@@ -604,7 +606,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
+    """SIGTERM as SIGINT: asyncio's handler of it, while the run's event loop runs, cancels the
+    run's tasks and then raises KeyboardInterrupt (raised here, mid-loop, it left tasks and
+    their futures unfinished, and tracebacks of them on stderr)."""
+    signal.raise_signal(signal.SIGINT)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -649,7 +654,9 @@ def run(args: argparse.Namespace) -> int:
                 )
                 return 2
         # SIGTERM stops the soak as Ctrl-C does, so that its server is stopped too (the default
-        # action would end this process alone, the server and its sessions running on).
+        # action would end this process alone, the server and its sessions running on); Ctrl-C
+        # too where the shell started it ignoring SIGINT (a background job).
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, _interrupt)
         try:
             report = soak(
