@@ -40,9 +40,6 @@ COMMAND = (
     " f8[::1])"
 )
 
-STEER_ARGS = 18
-"""The arguments of `steer` after `v`: the reflex's state, the interface's and the period."""
-
 
 def _kernels(salt: int):
     """`sense` and `steer`, keyed on the kernels they compile in (robot/kernels.py)."""
@@ -166,8 +163,9 @@ class Robot:
         """The arguments of the `sense` kernel for this robot."""
         self.command_args = (self.reflex.state, *self.interface.advance_args, DT,
                              *p.advance_args, p.person_force, *p.site_args)  # fmt: skip
-        """The arguments of the `command` kernel after `v`, for this robot (`plant.direct`);
-        the first STEER_ARGS are `steer`'s."""
+        """The arguments of the `command` kernel after `v`, for this robot (`plant.direct`)."""
+        self.steer_args = self.command_args[: len(self.interface.advance_args) + 2]
+        """The arguments of `steer` after `v`: the reflex's state, the interface's, the period."""
         self.reset()
 
     def reset(self, q: np.ndarray = HOME_Q) -> None:
@@ -209,7 +207,7 @@ class Robot:
         if self.plant.direct:
             self.interface.invalid_input = command(v, *self.command_args)
         else:
-            self.interface.invalid_input = steer(v, *self.command_args[:STEER_ARGS])
+            self.interface.invalid_input = steer(v, *self.steer_args)
             self.plant.step(self.interface.q_target, self.interface.qd_target)
 
     def recover(self) -> None:
