@@ -51,9 +51,9 @@ VISER_PORT = 8080
 """--viser-port's default (its option's default is None, to tell it from one given)."""
 MAX_SESSIONS = 4
 """--max-sessions's default with the simulated FR3 (with a robot: 1, the one arm)."""
-SESSIONS_PER_LOOP = 2
+SESSIONS_PER_LOOP = 4
 """--sessions-per-loop's default: the sessions a loop process steps from one wake-up (chosen from
-the soaks of docs/live.md, "How many sessions per loop process")."""
+the soaks of docs/live.md, "Four sessions per loop process")."""
 
 
 SHARED_OPTIONS: dict[str, dict[str, Any]] = {
