@@ -145,6 +145,10 @@ def test_short_soak_reports_every_session_and_checks_its_samples(tmp_path):
     assert report["session_period_cpu_steps"] == pytest.approx(
         report["session_period_cpu_us"] / report["loop_step_us"]
     )
+    # ... and by part: the loop processes stepped, the writers wrote, the servers streamed.
+    parts = report["session_period_cpu_parts_us"]
+    assert set(parts) == {"servers", "loops", "writers"} and all(v > 0 for v in parts.values())
+    assert sum(parts.values()) == pytest.approx(report["session_period_cpu_us"])
     assert report["viser_tabs"] == 0 and report["loop_cpus"] is None
     exports = report["exports"]  # a completed trial's samples.parquet, timed under the load
     assert exports["trial_rows"] > 10_000 and len(exports["parquet_s"]) == EXPORTS

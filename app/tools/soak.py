@@ -391,9 +391,27 @@ def _is_loop_process(pid: int) -> bool:
 
 
 def _cpu_ticks(pid: int) -> float:
-    """User + system CPU time (s) used so far by process `pid` and its live descendants (the
-    server's loop processes and their recording writers)."""
+    """User + system CPU time (s) used so far by process `pid` and its live descendants."""
     return _own_cpu_seconds(pid) + sum(_cpu_ticks(child) for child in _children(pid))
+
+
+CPU_PARTS = ("servers", "loops", "writers")
+"""The parts of the demo's process tree whose CPU the report gives apart."""
+
+
+def _cpu_parts(pid: int) -> dict[str, float]:
+    """User + system CPU time (s) used so far by the demo `pid`'s live process tree, by part
+    (CPU_PARTS): its own process with its other children (multiprocessing's resource tracker),
+    its loop processes, and their recording writers."""
+    parts = dict.fromkeys(CPU_PARTS, 0.0)
+    parts["servers"] = _own_cpu_seconds(pid)
+    for child in _children(pid):
+        if _is_loop_process(child):
+            parts["loops"] += _own_cpu_seconds(child)
+            parts["writers"] += sum(_cpu_ticks(writer) for writer in _children(child))
+        else:
+            parts["servers"] += _cpu_ticks(child)
+    return parts
 
 
 def _own_cpu_seconds(pid: int) -> float:
@@ -459,8 +477,11 @@ def format_table(report: dict[str, Any]) -> str:
         f"{report['seconds']:.0f} s; load average "
         f"{report['load_start'][0]:.2f} -> {report['load_end'][0]:.2f} (1 min); server CPU "
         f"{report['server_cpu']:.2f} cores, machine busy {100 * report['machine_busy']:.0f}%",
-        f"CPU per session and period {report['session_period_cpu_us']:.0f} us, "
-        f"{report['session_period_cpu_steps']:.2f} x loop_step_us "
+        f"CPU per session and period {report['session_period_cpu_us']:.0f} us ("
+        + ", ".join(
+            f"{part} {us:.0f}" for part, us in report["session_period_cpu_parts_us"].items()
+        )
+        + f"), {report['session_period_cpu_steps']:.2f} x loop_step_us "
         f"({report['loop_step_us']:.1f} us, pbsc bench in this run)",
         header,
     ]
@@ -525,12 +546,14 @@ def soak(
     try:
         loops = sum(_is_loop_process(child) for child in _children(process.pid))
         load_start = os.getloadavg()
-        idle_start, cpu_start, wall_start = _machine_idle(), _cpu_ticks(process.pid), time.time()
+        idle_start, cpu_start, wall_start = _machine_idle(), _cpu_parts(process.pid), time.time()
         runs, wall, exports = asyncio.run(
             _soak(Client(base), viser_url, sessions, seconds, viser_tabs, data)
         )
         cpu_wall = time.time() - wall_start
-        server_cpu = (_cpu_ticks(process.pid) - cpu_start) / cpu_wall
+        cpu_end = _cpu_parts(process.pid)
+        part_cpu = {part: (cpu_end[part] - cpu_start[part]) / cpu_wall for part in CPU_PARTS}
+        server_cpu = sum(part_cpu.values())
     except SoakError as error:
         try:  # a killed server's sockets close a moment before it can be reaped
             process.wait(timeout=2.0)
@@ -546,6 +569,7 @@ def soak(
     step_us = 0.5 * (step_before + loop_step_us(BENCH_STEPS))
     # CPU s per wall s over sessions: the tree's CPU per session and 1 ms period, in periods.
     period_cpu_us = 1e6 * server_cpu * DT / sessions
+    parts_us = {part: 1e6 * cpu * DT / sessions for part, cpu in part_cpu.items()}
     checks = check_samples(data / DB_NAME, kinematics.lower, kinematics.upper)
     rows = [session_report(run, checks.get(run.id, SampleCheck()), wall) for run in runs]
     failures = [f"session {s['id']}: {failure}" for s in rows for failure in s["failures"]]
@@ -564,6 +588,7 @@ def soak(
         "loop_step_us": step_us,
         "session_period_cpu_us": period_cpu_us,
         "session_period_cpu_steps": period_cpu_us / step_us,
+        "session_period_cpu_parts_us": parts_us,
         "exports": exports,
         "targets": {"rtf": RTF_TARGET, "late_p99_ms": LATE_P99_TARGET_MS},
         "ok": not failures,
