@@ -222,6 +222,24 @@ def test_abuse_of_one_socket_leaves_the_others_alone(demo, http):
     )  # fmt: skip
 
 
+def test_the_feedback_socket_declines_compression(demo, http):
+    """The page's offer of permessage-deflate (browsers and this client make it) is declined:
+    a state is ~550 bytes at 50 Hz, and compressing each cost the servers ~6 % of their CPU
+    (docs/live.md, "The feedback display")."""
+    sid = http.post("/api/sessions", json={}).json()["id"]
+
+    async def extensions() -> str | None:
+        async with websockets.connect(ws_url(demo.base, sid), compression="deflate") as ws:
+            assert json.loads(await ws.recv())["type"] == "hello"
+            assert ws.response is not None
+            return ws.response.headers.get("Sec-WebSocket-Extensions")
+
+    try:
+        assert asyncio.run(extensions()) is None
+    finally:
+        http.delete(f"/api/sessions/{sid}")
+
+
 def test_tab_closed_mid_drag_releases_and_robot_rests(demo, http):
     state = http.post("/api/sessions", json={}).json()
     sid, c = state["id"], np.array(state["path"]["center"])

@@ -294,7 +294,7 @@ def run(args: argparse.Namespace) -> int:
         uvicorn.Config(
             create_app(manager, recorder, token, study), host=args.host, port=args.api_port,
             log_level="warning", ws_ping_interval=5.0, ws_ping_timeout=5.0,
-            ws_max_size=WS_MAX_BYTES, timeout_graceful_shutdown=2,
+            ws_max_size=WS_MAX_BYTES, ws_per_message_deflate=False, timeout_graceful_shutdown=2,
         )
     )  # fmt: skip
     stop = threading.Event()
