@@ -224,8 +224,8 @@ def test_abuse_of_one_socket_leaves_the_others_alone(demo, http):
 
 def test_the_feedback_socket_declines_compression(demo, http):
     """The page's offer of permessage-deflate (browsers and this client make it) is declined:
-    a state is ~550 bytes at 50 Hz, and compressing each cost the servers ~6 % of their CPU
-    (docs/live.md, "The feedback display")."""
+    the states are small, and compressing each costs the servers CPU for nothing (docs/live.md,
+    "The feedback display")."""
     sid = http.post("/api/sessions", json={}).json()["id"]
 
     async def extensions() -> str | None:
