@@ -211,9 +211,10 @@ def test_a_first_visit_sees_the_task_and_every_folder(contexts, browser, viewer:
     # spread over the window, once 200 px left of the handle, so no corner is asserted).
     x, y = np.rint(at).astype(int)
     changed = np.abs(with_all - without_label).max(axis=2) > 40
-    near = np.zeros_like(changed)
-    near[max(0, y - LABEL_REACH) : y + LABEL_REACH, max(0, x - LABEL_REACH) : x + LABEL_REACH] = 1
-    assert (changed & near).sum() > 100, "the hand handle's label is not seen at the handle"
+    near = changed[
+        max(0, y - LABEL_REACH) : y + LABEL_REACH, max(0, x - LABEL_REACH) : x + LABEL_REACH
+    ]
+    assert near.sum() > 100, "the hand handle's label is not seen at the handle"
     _close_tab(viewer, context, session)
 
 

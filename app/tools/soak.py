@@ -395,16 +395,11 @@ def _cpu_ticks(pid: int) -> float:
     return _own_cpu_seconds(pid) + sum(_cpu_ticks(child) for child in _children(pid))
 
 
-CPU_PARTS = ("servers", "loops", "writers")
-"""The parts of the demo's process tree whose CPU the report gives apart."""
-
-
 def _cpu_parts(pid: int) -> dict[str, float]:
-    """User + system CPU time (s) used so far by the demo `pid`'s live process tree, by part
-    (CPU_PARTS): its own process with its other children (multiprocessing's resource tracker),
-    its loop processes, and their recording writers."""
-    parts = dict.fromkeys(CPU_PARTS, 0.0)
-    parts["servers"] = _own_cpu_seconds(pid)
+    """User + system CPU time (s) used so far by the demo `pid`'s live process tree, by part:
+    `servers`, its own process with its other children (multiprocessing's resource tracker);
+    `loops`, its loop processes; `writers`, their recording writers."""
+    parts = {"servers": _own_cpu_seconds(pid), "loops": 0.0, "writers": 0.0}
     for child in _children(pid):
         if _is_loop_process(child):
             parts["loops"] += _own_cpu_seconds(child)
@@ -552,7 +547,7 @@ def soak(
         )
         cpu_wall = time.time() - wall_start
         cpu_end = _cpu_parts(process.pid)
-        part_cpu = {part: (cpu_end[part] - cpu_start[part]) / cpu_wall for part in CPU_PARTS}
+        part_cpu = {part: (cpu_end[part] - cpu_start[part]) / cpu_wall for part in cpu_end}
         server_cpu = sum(part_cpu.values())
     except SoakError as error:
         try:  # a killed server's sockets close a moment before it can be reaped
