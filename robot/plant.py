@@ -21,7 +21,9 @@ error cannot happen in a step (`_direct`), the whole step is one compiled kernel
 that calls the MuJoCo library itself and keeps the GIL for its few microseconds.
 """
 
+import os
 import pathlib
+import threading
 
 import llvmlite.binding
 import mujoco
@@ -96,6 +98,35 @@ if LIBRARY is not None:
         _mj_step2(model, data)
 
 
+_models: dict[tuple[str, int, int], mujoco.MjModel] = {}
+"""The models this process has loaded, by file: its real path, modification time (ns) and size."""
+_models_lock = threading.Lock()
+
+
+def load_model(model_path: str | pathlib.Path) -> mujoco.MjModel:
+    """The MuJoCo model of the MJCF `model_path`, its time step DT (ModelError if MuJoCo cannot
+    load it). Loaded once per process and file, and shared by its plants: MuJoCo only reads a
+    model while it steps (each plant steps a data of its own, as MuJoCo's threads do), and one
+    model's arrays in the CPU's caches serve all the sessions a loop process steps, not a copy
+    each (docs/live.md, "One model per loop process")."""
+    try:
+        stat = os.stat(model_path)
+        key = (os.path.realpath(model_path), stat.st_mtime_ns, stat.st_size)
+    except OSError:
+        key = None  # MuJoCo says what is wrong with it
+    with _models_lock:
+        model = _models.get(key) if key is not None else None
+        if model is None:
+            try:
+                model = mujoco.MjModel.from_xml_path(str(model_path))
+            except Exception as e:
+                raise ModelError(f"MuJoCo cannot load {model_path}: {e}") from e
+            model.opt.timestep = DT
+            if key is not None:
+                _models[key] = model
+    return model
+
+
 class Plant:
     """One simulated FR3 with its servos, the person's force and the force sensor."""
 
@@ -104,13 +135,9 @@ class Plant:
         model_path: str | pathlib.Path,
         sensor: SensorParams = SensorParams(),  # noqa: B008 (frozen, immutable)
     ) -> None:
-        """Load `model_path` (an MJCF from `resolve_model`); the time step is set to DT."""
-        try:
-            self.model = mujoco.MjModel.from_xml_path(str(model_path))
-        except Exception as e:
-            raise ModelError(f"MuJoCo cannot load {model_path}: {e}") from e
-        m = self.model
-        m.opt.timestep = DT
+        """Step the model of `model_path` (an MJCF from `resolve_model`, `load_model`'s), with
+        a data of its own."""
+        self.model = m = load_model(model_path)
         self.data = mujoco.MjData(m)
         joints = [m.joint(name) for name in JOINT_NAMES]
         self._qpos = _consecutive(model_path, "joint positions", [j.qposadr[0] for j in joints])

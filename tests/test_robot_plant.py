@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from controller.params import DT
-from robot.model import BUNDLED_PATH, HOME_Q
+from robot.model import BUNDLED_PATH, HOME_Q, ModelError
 from robot.params import FORCE_DEADBAND, FR3_SENSOR, SENSORS, FrankaParams, SensorParams
-from robot.plant import Plant, _direct
+from robot.plant import Plant, _direct, load_model
 from robot.robot import Robot
 from robot.sensor import NOISE_BLOCK, ForceSensor, apply_deadband
 
@@ -176,6 +176,28 @@ def test_a_model_that_can_make_contacts_steps_through_the_bindings():
     assert not _direct(model)
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     assert _direct(model)
+
+
+def test_plants_of_one_file_share_its_model_and_step_their_own_data(plant, tmp_path):
+    """One model per file and process (its time step DT), each plant's data its own: stepping
+    one leaves the other where it is. A file rewritten since is loaded anew."""
+    other = Plant(BUNDLED_PATH)
+    other.reset(HOME_Q)
+    assert other.model is plant.model and other.data is not plant.data
+    assert plant.model.opt.timestep == DT
+    plant.set_person_force(np.array([5.0, 0.0, 0.0]))
+    for _ in range(100):
+        plant.step(HOME_Q + 0.1, np.zeros(7))
+    np.testing.assert_array_equal(other.q, HOME_Q)
+    assert np.abs(plant.q - HOME_Q).max() > 0.01
+    copy = tmp_path / "fr3.xml"
+    copy.write_text(BUNDLED_PATH.read_text().replace('<mujoco model="', '<mujoco model="copy '))
+    first = load_model(copy)
+    assert load_model(copy) is first
+    copy.write_text(copy.read_text() + "\n")
+    assert load_model(copy) is not first
+    with pytest.raises(ModelError, match="MuJoCo cannot load .*nope.xml"):
+        load_model(tmp_path / "nope.xml")
 
 
 def test_the_compiled_step_integrates_exactly_as_the_bindings(plant):
