@@ -22,3 +22,12 @@ def test_reset_puts_every_kept_position_at_the_new_place():
     trail.step(np.ones(3))
     trail.reset(np.full(3, 5.0))
     assert trail.points().tolist() == [[5.0, 5.0, 5.0]] * 2
+
+
+def test_the_kept_positions_are_the_last_ones_at_every_step():
+    trail = Trail(np.zeros(3), length=3, every=1)
+    kept = [0.0]
+    for k in range(1, 10):
+        trail.step(np.full(3, float(k)))
+        kept = [*kept, float(k)][-3:]
+        assert trail.points()[:, 0].tolist() == kept, k

@@ -36,6 +36,9 @@ class Trail:
         self._points[:] = x
 
     def points(self) -> np.ndarray:
-        """A copy of the kept positions, (N, 3) m, oldest first."""
-        length = len(self._points)
-        return self._points[np.arange(self._next - self._count, self._next) % length]
+        """A copy of the kept positions, (N, 3) m, oldest first (two slices of the ring, not an
+        index array: a publish, 66 a second per session, copies it)."""
+        start = self._next - self._count
+        if start >= 0:
+            return self._points[start : self._next].copy()
+        return np.concatenate((self._points[start:], self._points[: self._next]))
