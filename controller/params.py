@@ -125,6 +125,19 @@ def _checked(spec: _Spec, name: str, value: Any) -> Any:
     return value if integer else float(value)
 
 
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    """The names of the dataclass `cls`'s fields, in order, found once (`dataclasses.fields`
+    walks them again at each call, and a live session's snapshot asks for its parameters 66
+    times a second)."""
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        names = _FIELD_NAMES[cls] = tuple(f.name for f in dataclasses.fields(cls))
+    return names
+
+
 class RangedParams:
     """What a frozen dataclass of `ranged` fields shares: range checks on construction, a
     mapping form and a table of the fields. A subclass with checks across fields overrides
@@ -175,7 +188,7 @@ class RangedParams:
     def from_dict(cls, values: dict[str, Any]) -> Self:
         """Build from a mapping of field names (missing ones take their default); an unknown
         name is refused, naming it."""
-        known = {f.name for f in dataclasses.fields(cls)}
+        known = _field_names(cls)
         for key in values:
             if key not in known:
                 names = ", ".join(sorted(known))
@@ -187,7 +200,7 @@ class RangedParams:
         return self.from_dict({**self.as_dict(), **changes})
 
     def as_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return {name: getattr(self, name) for name in _field_names(type(self))}
 
     @classmethod
     def table(cls) -> list[dict[str, Any]]:
