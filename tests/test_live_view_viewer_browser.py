@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterator
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from conftest import PAGE_TIMEOUT_MS, VIEWPORT, ServedApp, served_app, wait_until
+from conftest import PAGE_TIMEOUT_MS, VIEWPORT, ServedApp, WaitTimeout, served_app, wait_until
 
 from app.live.protocol.registry import Study
 from app.live.view.scene import HANDLE_SCALE
@@ -30,8 +30,11 @@ GUI_WAIT = PAGE_TIMEOUT_MS / 1000
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 SCREENSHOT = "/tmp/pbsc_viewer.png"
-LABEL_REACH = 200
-"""Pixels from the hand handle's projection within which its label is looked for."""
+CHANGED = 40
+"""A pixel has changed between two screenshots when a channel differs by more than this."""
+LABEL_AT = 60
+"""Pixels from the hand handle's projection within which its label's bottom-left corner (its
+anchor) must be drawn; measured 17 px (the label sits 2 cm above the handle)."""
 
 
 @pytest.fixture(scope="module")
@@ -78,14 +81,15 @@ def contexts(viewer: Viewer) -> Iterator[list]:
     wait_until(lambda: not viewer.sessions(), GUI_WAIT, "the tabs' sessions to be freed")
 
 
-def _open_tab(contexts: list, browser, viewer: Viewer, viewport: dict = VIEWPORT):
-    """A new browser context on the viewer; returns (context, page, client id, session)."""
+def _open_tab(contexts: list, browser, viewer: Viewer, viewport: dict = VIEWPORT, query: str = ""):
+    """A new browser context on the viewer (its URL followed by `query`); returns (context,
+    page, client id, session)."""
     before = set(viewer.sessions())
     context = browser.new_context(viewport=viewport)
     context.set_default_timeout(PAGE_TIMEOUT_MS)  # every click and wait of the tab
     contexts.append(context)
     page = context.new_page()
-    page.goto(viewer.url)
+    page.goto(viewer.url + query)
     new = wait_until(lambda: set(viewer.sessions()) - before, 30.0, "the tab's session")
     (client_id,) = new
     return context, page, client_id, viewer.sessions()[client_id]
@@ -147,30 +151,55 @@ HEADER_SHOWN = """e => {
 panel's scrolling, nor covered)."""
 SEEN = 0.6
 """Share of the circle that must be seen from the first camera (about 80 % is)."""
+FIXED_DPR = "/?fixedDpr=1"
+"""Viser's URL parameter that holds the 3-D view's device-pixel ratio at 1, for tests that
+compare screenshots. Without it Viser's client lowers the ratio by itself (App.tsx's
+AdaptiveDprMonitor: 1 -> 0.875 -> 0.75, once it has counted 10 runs of 250 ms of frames below
+38 FPS; software WebGL draws 4) at a moment that depends on the machine's speed, and the whole
+view is drawn again at the new resolution: in one measured run it stepped between the shots
+with and without the label and changed 708 pixels of edges and grid lines from x 9 to the
+bottom of the window besides the label's, 2477 in all, as in the fresh-clone CI failure."""
+CANVAS_AT_DPR_1 = """() => { const c = document.querySelector('canvas[data-engine]');
+  return c.width === c.clientWidth && c.height === c.clientHeight; }"""
+"""JS: whether the 3-D view's canvas is drawn at a device-pixel ratio of 1."""
+
+
+def _changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Mask of the pixels that differ between two screenshots (CHANGED)."""
+    return np.abs(a - b).max(axis=2) > CHANGED
 
 
 def _settled(page, changed_from: np.ndarray | None = None) -> np.ndarray:
-    """RGB pixels of the page once the 3-D view has stopped changing (two screenshots 0.5 s
-    apart agree), and, given `changed_from`, differs from it (what was changed has arrived)."""
+    """RGB pixels of the page once it has stopped changing (two screenshots 0.5 s apart with no
+    pixel changed), and, given `changed_from`, differs from it (what was changed has arrived).
+
+    No pixel, not a small mean difference: the label's own appearance (1748 pixels changed, by
+    152 on average) moves the mean over the window by only 0.21, so the former bound (mean
+    < 0.3) took a view still changing in up to ~2500 such pixels for a still one. Settled, the
+    view's screenshots are identical (measured: every pair of dozens, idle and with both cores
+    busy), except when Viser lowers its resolution (FIXED_DPR)."""
     shots: list[np.ndarray] = []
 
     def still() -> bool:
         shots[:] = [*shots[-1:], iio.imread(page.screenshot())[..., :3].astype(int)]
-        if (
-            changed_from is not None
-            and (np.abs(shots[-1] - changed_from).max(axis=2) > 40).sum() < 20
-        ):
+        if changed_from is not None and _changed(shots[-1], changed_from).sum() < 20:
             return False
-        return len(shots) == 2 and np.abs(shots[1] - shots[0]).mean() < 0.3
+        return len(shots) == 2 and not _changed(shots[1], shots[0]).any()
 
-    wait_until(still, GUI_WAIT, "the 3-D view to show the change and settle", 0.5)
+    try:
+        wait_until(still, GUI_WAIT, "the 3-D view to show the change and settle", 0.5)
+    except WaitTimeout as timeout:  # say what kept changing
+        moving = _changed(shots[-1], shots[0])
+        rows, cols = np.nonzero(moving)
+        where = f" in x {cols.min()}-{cols.max()}, y {rows.min()}-{rows.max()}" if len(rows) else ""
+        raise WaitTimeout(f"{timeout}; the last two shots: {len(rows)} px changed{where}") from None
     return shots[-1]
 
 
 def _seen_share(camera, points: np.ndarray, shown: np.ndarray, hidden: np.ndarray) -> float:
     """Share of `points` (world m) whose pixel, within 2 px, differs between two screenshots
     with and without what is drawn there."""
-    differs = np.abs(shown - hidden).max(axis=2) > 40
+    differs = _changed(shown, hidden)
     seen = []
     for x, y in (np.rint(_project(camera, p)).astype(int) for p in points):
         seen.append(bool(differs[max(0, y - 2) : y + 3, max(0, x - 2) : x + 3].any()))
@@ -181,7 +210,7 @@ def test_a_first_visit_sees_the_task_and_every_folder(contexts, browser, viewer:
     """At 1400x900: the how-to text and every folder's header show without scrolling; from the
     first camera the blue circle is mostly seen (through the translucent forearm) and the hand
     handle's label is drawn over the arm."""
-    context, page, client_id, session = _open_tab(contexts, browser, viewer, FIRST_VISIT)
+    context, page, client_id, session = _open_tab(contexts, browser, viewer, FIRST_VISIT, FIXED_DPR)
     page.get_by_text("Law parameters").wait_for()
     assert page.get_by_text("How to").first.is_visible()
     for name in FOLDERS:
@@ -201,20 +230,29 @@ def test_a_first_visit_sees_the_task_and_every_folder(contexts, browser, viewer:
     share = _seen_share(camera, ring, with_all, without_path)
     assert share >= SEEN, f"only {share:.0%} of the circle is seen from the first camera"
 
-    with_all = _settled(page, without_path)
+    # The label: what hiding it changes; showing it again must give back the shot with it, so
+    # that nothing else changed meanwhile (the view's resolution did, before FIXED_DPR).
+    shown = _settled(page, without_path)
     scene.handle_label.visible = False
-    without_label = _settled(page, with_all)
+    hidden = _settled(page, shown)
     scene.handle_label.visible = True
+    again = _settled(page, hidden)
+    assert page.evaluate(CANVAS_AT_DPR_1), "the 3-D view is not drawn at FIXED_DPR"
+    other = _changed(shown, again)
+    rows, cols = np.nonzero(other)
+    assert not other.any(), (
+        f"{other.sum()} pixels changed besides the label, in x {cols.min()}-{cols.max()}, "
+        f"y {rows.min()}-{rows.max()}"
+    )
+    label = _changed(shown, hidden)
+    assert label.sum() > 100, "the hand handle's label is not seen"
+    rows, cols = np.nonzero(label)
     at = _project(camera, session.snapshot().handle)
-    # What changed between the two shots within LABEL_REACH of the handle: a change elsewhere
-    # in the window is not the label (fresh-clone CI runs found 2000-2500 changed pixels, once
-    # spread over the window, once 200 px left of the handle, so no corner is asserted).
-    x, y = np.rint(at).astype(int)
-    changed = np.abs(with_all - without_label).max(axis=2) > 40
-    near = changed[
-        max(0, y - LABEL_REACH) : y + LABEL_REACH, max(0, x - LABEL_REACH) : x + LABEL_REACH
-    ]
-    assert near.sum() > 100, "the hand handle's label is not seen at the handle"
+    corner = np.hypot(cols.min() - at[0], rows.max() - at[1])
+    assert corner < LABEL_AT, (
+        f"the label's bottom-left corner ({cols.min()}, {rows.max()}) is {corner:.0f} px from "
+        f"the handle's projection {np.round(at)}"
+    )
     _close_tab(viewer, context, session)
 
 
