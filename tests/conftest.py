@@ -41,6 +41,17 @@ other tabs can hold both cores of the test machine for tens of seconds (a click 
 selector ran past Playwright's default 30 s in one CI run)."""
 VIEWPORT = {"width": 1280, "height": 800}
 """The Viser tabs' size (px)."""
+FIXED_DPR = "/?fixedDpr=1"
+"""Viser's URL parameter that holds the 3-D view's device-pixel ratio at 1, for the tests
+that compare screenshots. Without it Viser's client lowers the ratio by itself (App.tsx's
+AdaptiveDprMonitor: 1 -> 0.875 -> 0.75, once it has counted 10 runs of 250 ms of frames below
+38 FPS; software WebGL draws 4) at a moment that depends on the machine's speed, and the whole
+view is drawn again at the new resolution: in one measured run it stepped between the shots
+with and without the label and changed 708 pixels of edges and grid lines from x 9 to the
+bottom of the window besides the label's, 2477 in all, as in the fresh-clone CI failure."""
+CANVAS_AT_DPR_1 = """() => { const c = document.querySelector('canvas[data-engine]');
+  return c.width === c.clientWidth && c.height === c.clientHeight; }"""
+"""JS: whether the 3-D view's canvas is drawn at a device-pixel ratio of 1."""
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,16 @@ from collections.abc import Callable, Iterator
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from conftest import PAGE_TIMEOUT_MS, VIEWPORT, ServedApp, WaitTimeout, served_app, wait_until
+from conftest import (
+    CANVAS_AT_DPR_1,
+    FIXED_DPR,
+    PAGE_TIMEOUT_MS,
+    VIEWPORT,
+    ServedApp,
+    WaitTimeout,
+    served_app,
+    wait_until,
+)
 
 from app.live.protocol.registry import Study
 from app.live.view.scene import HANDLE_SCALE
@@ -151,17 +160,6 @@ HEADER_SHOWN = """e => {
 panel's scrolling, nor covered)."""
 SEEN = 0.6
 """Share of the circle that must be seen from the first camera (about 80 % is)."""
-FIXED_DPR = "/?fixedDpr=1"
-"""Viser's URL parameter that holds the 3-D view's device-pixel ratio at 1, for tests that
-compare screenshots. Without it Viser's client lowers the ratio by itself (App.tsx's
-AdaptiveDprMonitor: 1 -> 0.875 -> 0.75, once it has counted 10 runs of 250 ms of frames below
-38 FPS; software WebGL draws 4) at a moment that depends on the machine's speed, and the whole
-view is drawn again at the new resolution: in one measured run it stepped between the shots
-with and without the label and changed 708 pixels of edges and grid lines from x 9 to the
-bottom of the window besides the label's, 2477 in all, as in the fresh-clone CI failure."""
-CANVAS_AT_DPR_1 = """() => { const c = document.querySelector('canvas[data-engine]');
-  return c.width === c.clientWidth && c.height === c.clientHeight; }"""
-"""JS: whether the 3-D view's canvas is drawn at a device-pixel ratio of 1."""
 
 
 def _changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from conftest import PAGE_TIMEOUT_MS, VIEWPORT, wait_until
+from conftest import CANVAS_AT_DPR_1, FIXED_DPR, PAGE_TIMEOUT_MS, VIEWPORT, wait_until
 
 import robot.look
 from app.live.manager import SessionManager
@@ -61,7 +61,7 @@ def _settled_screenshot(browser, viewer: Viewer) -> np.ndarray:
     context = browser.new_context(viewport=VIEWPORT)
     try:
         page = context.new_page()
-        page.goto(viewer.url)
+        page.goto(viewer.url + FIXED_DPR)  # both tabs drawn alike, pixel for pixel
         page.get_by_text("Law parameters").wait_for(timeout=PAGE_TIMEOUT_MS)
         page.add_style_tag(content=HIDE_NOTICE)
         # Software WebGL: the meshes take seconds to arrive and render; the arm stays still.
@@ -76,6 +76,7 @@ def _settled_screenshot(browser, viewer: Viewer) -> np.ndarray:
             return np.abs(shots[-1].astype(float) - shots[-2].astype(float)).mean() < 0.5
 
         wait_until(settled, SETTLE_SECONDS, "the 3-D view to render and settle", 0.5)
+        assert page.evaluate(CANVAS_AT_DPR_1), "the 3-D view is not drawn at FIXED_DPR"
         return shots[-1]
     finally:
         context.close()
