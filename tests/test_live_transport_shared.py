@@ -5,6 +5,8 @@ is not read as that session's, and no segment outlives its loop processes."""
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
 import multiprocessing
 import os
 import signal
@@ -19,7 +21,7 @@ from conftest import wait_until
 
 from app.live.scheduler import LoopScheduler
 from app.live.session import PUBLISH_PERIOD, Session
-from app.live.snapshot import SNAPSHOT_FIELDS, Snapshot
+from app.live.snapshot import SNAPSHOT_FIELDS, Snapshot, to_json
 from app.live.trail import TRAIL_LENGTH
 from app.live.transport.loop_process import LoopConfig
 from app.live.transport.proxies import LoopProcesses, RemoteManager
@@ -111,6 +113,36 @@ def test_a_session_snapshot_reads_back_field_for_field(session, slots):
     assert_same(reader.read(), session.snapshot())
 
 
+NOT_TRAIL = tuple(name for name in SNAPSHOT_FIELDS if name != "trail")
+
+
+def test_fields_are_the_snapshots_json_without_its_trail(session, slots):
+    """What the feedback socket sends at 50 Hz, read from the slot's head: the same JSON as
+    the whole snapshot's, at rest (no command yet, no disagreement), in a trial, and with
+    non-finite numbers (strict JSON: None)."""
+    session, writer, texts = session
+    reader = SnapshotReader(slots, writer.slot_of(session.id), session.id)
+    assert reader.fields(NOT_TRAIL) is None  # no texts yet
+    texts.give(reader)
+    published = [session.snapshot()]
+    session.set_autopilot(True)
+    session.start_trial("v1", "dominant")
+    run(session, 300)
+    published.append(session.snapshot())
+    published.append(dataclasses.replace(published[-1], rtf=math.inf, late_max_ms=math.nan))
+    for snapshot in published:
+        writer.publish(snapshot)
+        texts.give(reader)
+        wall_time, values = reader.fields(NOT_TRAIL)
+        assert wall_time == snapshot.wall_time
+        assert values == to_json(snapshot, NOT_TRAIL)
+        assert json.loads(json.dumps(values, allow_nan=False)) == values
+    assert values["rtf"] is None and values["late_max_ms"] is None
+    assert published[0].disagreement is None and published[1].trial_status == "running"
+    with pytest.raises(ValueError, match="trail"):
+        reader.fields(("x", "trail"))
+
+
 def test_its_texts_are_sent_only_when_they_change(session):
     session, _, texts = session
     assert [version for _, version, _ in texts.sent] == [1]
@@ -154,7 +186,8 @@ FIRST = 10**6
 
 def test_a_reader_never_sees_a_torn_snapshot(session, slots):
     """A writer in another process rewrites the slot as fast as it can, every number of
-    publish k equal to k; every read, each a whole copy, holds one k throughout."""
+    publish k equal to k; every read, each a whole copy (or its head: `fields`), holds one k
+    throughout."""
     session, writer, texts = session
     base = session.snapshot()
     slot = writer.slot_of(session.id)
@@ -184,6 +217,12 @@ def test_a_reader_never_sees_a_torn_snapshot(session, slots):
             for vector in (read.q, read.x, read.handle, read.f, read.v_s, read.x_d, read.trail):
                 assert (vector == float(k)).all(), (k, vector)
             assert read.trail.shape == (TRAIL_LENGTH, 3)
+            wall_time, values = reader.fields(("t", "steps", "x", "q", "x_d"))
+            k = values["steps"]
+            if k >= FIRST:
+                assert values["t"] == wall_time == float(k)
+                assert values["x"] == values["x_d"] == [float(k)] * 3, k
+                assert values["q"] == [float(k)] * 7, k
     finally:
         stop.set()
         child.join(10)

@@ -48,7 +48,7 @@ import numpy as np
 
 from app.live.scheduler import LoopScheduler
 from app.live.session_api import HANDLE_REACH, InvalidInput, SessionError
-from app.live.snapshot import Snapshot
+from app.live.snapshot import Snapshot, to_json
 from app.live.stats import LoopStats
 from app.live.trail import Trail
 from app.loop.conditions import HANDS
@@ -287,6 +287,12 @@ class Session:
         """The latest published state: a new one each publish (every PUBLISH_PERIOD and after
         each command)."""
         return self._snapshot
+
+    def state(self, names: tuple[str, ...]) -> dict[str, Any]:
+        """The fields `names` of the latest snapshot as strict JSON values (`to_json`); a
+        session in a loop process reads them without building the whole snapshot (the
+        feedback socket's 50 Hz state)."""
+        return to_json(self._snapshot, names)
 
     def close(self) -> None:
         """Stop the loop (a running trial ends 'stopped') and free the session; idempotent."""

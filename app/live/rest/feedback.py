@@ -29,7 +29,7 @@ from app.live.session_api import (
     SessionNotFound,
     Sessions,
 )
-from app.live.snapshot import jsonable, snapshot_fields, to_json
+from app.live.snapshot import jsonable, snapshot_fields
 from controller.errors import PbscError
 
 WS_PERIOD = 0.02
@@ -100,12 +100,11 @@ async def _send_states(websocket: WebSocket, session: SessionHandle) -> None:
     path = session.path
     try:
         while not session.closed:
-            snapshot = session.snapshot()
             if session.path is not path:  # chosen between trials: the page redraws it
                 path = session.path
                 await websocket.send_json({"type": "path", "path": jsonable(path.as_dict())})
             seq += 1
-            message = {"type": "state", "seq": seq} | to_json(snapshot, WS_KEYS)
+            message = {"type": "state", "seq": seq} | session.state(WS_KEYS)
             websocket.app.state.study.blind(session.id, message)
             await websocket.send_json(message)
             await asyncio.sleep(WS_PERIOD)

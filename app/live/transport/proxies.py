@@ -35,7 +35,7 @@ import numpy as np
 
 from app.live.manager import SessionRegistry
 from app.live.session_api import SessionNotFound
-from app.live.snapshot import Snapshot
+from app.live.snapshot import Snapshot, to_json
 from app.live.transport import loop_process
 from app.live.transport.loop_process import LoopConfig
 from app.live.transport.messages import (
@@ -333,6 +333,17 @@ class RemoteSession:
                 if published is not None and published.wall_time > self._snapshot.wall_time:
                     self._snapshot = published
             return self._snapshot
+
+    def state(self, names: tuple[str, ...]) -> dict[str, Any]:
+        """The fields `names` of the latest state the loop published, as strict JSON values,
+        read from the slot's numbers without its trail (SnapshotReader.fields)."""
+        with self._offer_lock:
+            reader = self._reader
+            if reader is not None:
+                published = reader.fields(names)
+                if published is not None and published[0] > self._snapshot.wall_time:
+                    return published[1]
+            return to_json(self._snapshot, names)
 
     def close(self) -> None:
         """End the session in the loop process; idempotent."""

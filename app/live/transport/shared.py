@@ -36,9 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from app.live.snapshot import SNAPSHOT_FIELDS, Snapshot
+from app.live.snapshot import SNAPSHOT_FIELDS, Snapshot, jsonable
 from app.live.trail import TRAIL_LENGTH
 from app.loop.samples import FACTOR_COLUMNS
+from app.recording.recorder import finite_or_none
 
 NUMBER_FIELDS: dict[str, int] = {
     "autopilot": 1, "trial_id": 1, "loops": 1, "loop_count": 1, "trial_loops": 1,
@@ -59,6 +60,8 @@ SLOT_FLOATS = sum(NUMBER_FIELDS.values())
 HEADER = 3
 """int64 at the head of a slot: the sequence counter, the texts' version, the session's tag."""
 SLOT_BYTES = 8 * (HEADER + SLOT_FLOATS)
+HEAD_WORDS = HEADER + SLOT_FLOATS - NUMBER_FIELDS["trail"]
+"""Words of a slot before its trail: every field but the trail (`SnapshotReader.fields`)."""
 READ_TRIES = 1000
 """Reads of a slot a reader tries before it gives up (a writer stuck mid-write)."""
 
@@ -68,6 +71,10 @@ _HINTS = typing.get_type_hints(Snapshot)
 _OPTIONAL = frozenset(n for n in _SCALAR_FIELDS if type(None) in typing.get_args(_HINTS[n]))
 _INTS = frozenset(n for n in _SCALAR_FIELDS if int in (_HINTS[n], *typing.get_args(_HINTS[n])))
 _BOOLS = frozenset(n for n in _SCALAR_FIELDS if _HINTS[n] is bool)
+_AT = dict(
+    zip(NUMBER_FIELDS, itertools.accumulate(NUMBER_FIELDS.values(), initial=0), strict=False)
+)
+"""Where each numeric field starts in a slot's numbers (the sums' last, the total, left out)."""
 SEGMENT_PREFIX = "pbsc-"
 """The segments are named SEGMENT_PREFIX + the creator's PID + "-" + a count."""
 SHM_FOLDER = Path("/dev/shm")
@@ -212,20 +219,63 @@ class SnapshotReader:
         numbers = self.numbers()
         if numbers is None:
             return self._decoded
-        seq, version, tag = (int(n) for n in numbers[:HEADER])
-        texts = self._texts.get(version)
-        if tag != self._tag or seq == self._seq or texts is None:
+        seq, version, tag = numbers[:HEADER].tolist()
+        if seq == self._seq:
             return self._decoded
-        for old in [v for v in self._texts if v < version]:
-            del self._texts[old]
+        texts = self._texts_of(version, tag)
+        if texts is None:
+            return self._decoded
         self._seq = seq
         self._decoded = _decode(numbers.view(np.float64)[HEADER:], texts)
         return self._decoded
 
-    def numbers(self) -> np.ndarray | None:
-        """A whole copy of the slot (header as int64, then the numbers' bits), or None if no
-        read in READ_TRIES came out whole (the seqlock)."""
-        header, words, copy = self._header, self._words, self._copy
+    def fields(self, names: tuple[str, ...]) -> tuple[float, dict[str, Any]] | None:
+        """The wall time and the fields `names` (not `trail`) of the snapshot in the slot now,
+        as strict JSON values: `to_json(read(), names)` without copying the trail or building
+        the snapshot (the feedback socket's 50 Hz state). None when `read` would not give the
+        one in the slot now (before the first, its texts not come yet, another session's, a
+        writer stuck)."""
+        if "trail" in names:
+            raise ValueError("fields: the trail is read with read(), not fields()")
+        head = self.numbers(HEAD_WORDS)
+        if head is None:
+            return None
+        _, version, tag = head[:HEADER].tolist()
+        texts = self._texts_of(version, tag)
+        if texts is None:
+            return None
+        data = head[HEADER:].view(np.float64).tolist()
+        values: dict[str, Any] = {}
+        for name in names:
+            at = _AT.get(name)
+            if at is None:
+                values[name] = jsonable(texts[name])
+                continue
+            size = NUMBER_FIELDS[name]
+            if size == 1:
+                value = _scalar(name, data[at])
+            elif name == "factors":
+                value = dict(zip(FACTOR_COLUMNS, data[at : at + size], strict=True))
+            else:
+                value = data[at : at + size]
+            values[name] = finite_or_none(value)
+        return data[_AT["wall_time"]], values
+
+    def _texts_of(self, version: int, tag: int) -> dict[str, Any] | None:
+        """The texts of `version` for numbers tagged `tag`, older versions dropped; None if
+        the numbers are another session's or their texts have not come yet."""
+        texts = self._texts.get(version)
+        if tag != self._tag or texts is None:
+            return None
+        for old in [v for v in self._texts if v < version]:
+            del self._texts[old]
+        return texts
+
+    def numbers(self, count: int = HEADER + SLOT_FLOATS) -> np.ndarray | None:
+        """A whole copy of the slot's first `count` words (header as int64, then the numbers'
+        bits; all of them by default), or None if no read in READ_TRIES came out whole (the
+        seqlock)."""
+        header, words, copy = self._header, self._words[:count], self._copy[:count]
         for attempt in range(READ_TRIES):
             before = int(header[0])
             if not before & 1:
@@ -259,14 +309,7 @@ def _decode(data: np.ndarray, texts: dict[str, Any]) -> Snapshot:
     """The snapshot of a slot's `data` and its `texts`."""
     values: dict[str, Any] = dict(texts)
     for name, value in zip(_SCALAR_FIELDS, data[: len(_SCALAR_FIELDS)].tolist(), strict=True):
-        if name in _OPTIONAL and math.isnan(value):
-            values[name] = None
-        elif name in _BOOLS:
-            values[name] = bool(value)
-        elif name in _INTS:
-            values[name] = int(value)
-        else:
-            values[name] = value
+        values[name] = _scalar(name, value)
     at = len(_SCALAR_FIELDS)
     for name, size in _VECTOR_FIELDS:
         if name == "factors":
@@ -278,3 +321,14 @@ def _decode(data: np.ndarray, texts: dict[str, Any]) -> Snapshot:
             values[name] = data[at : at + size].copy()
         at += size
     return Snapshot(**values)
+
+
+def _scalar(name: str, value: float) -> Any:
+    """The snapshot's value of the scalar field `name` from its float in a slot."""
+    if name in _OPTIONAL and math.isnan(value):
+        return None
+    if name in _BOOLS:
+        return bool(value)
+    if name in _INTS:
+        return int(value)
+    return value
