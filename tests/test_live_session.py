@@ -95,6 +95,7 @@ def test_mode_and_params_are_validated_and_held_during_a_trial(manager):
     session.set_mode("impedance")
     session.set_params(v_max=0.1)
     assert session.snapshot().mode == "impedance" and session.params.v_max == 0.1
+    assert session.snapshot().params["v_max"] == 0.1
     with pytest.raises(ParameterError, match="mode"):
         session.set_mode("fast")
     with pytest.raises(ParameterError, match="v_max"):

@@ -114,6 +114,9 @@ class Session:
         self._person_t0 = 0.0
         self._f_person = np.zeros(3)
         self._last_input = (self.station.state.x, self._f_person)
+        self._params_json = (self.station.params, self.station.params.as_dict())
+        """The law's parameters and their `as_dict()`, made again when they change (a new
+        LawParams: frozen), not at every publish."""
         # Trial state.
         self._trial_id: int | None = None
         self._trial_status = "idle"
@@ -412,6 +415,8 @@ class Session:
         state = station.state
         command = station.last
         p = station.params
+        if self._params_json[0] is not p:
+            self._params_json = (p, p.as_dict())
         x = state.x.copy()
         if command is None:
             zero = np.zeros(3)
@@ -447,7 +452,7 @@ class Session:
             kind=self.kind,
             mode=station.mode,
             autopilot=self._person is not None,
-            params=p.as_dict(),
+            params=self._params_json[1],
             path=self.path.as_dict(),
             trial_status=self._trial_status,
             trial_id=self._trial_id,

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import operator
 import os
 import threading
 import time
@@ -67,6 +68,12 @@ READ_TRIES = 1000
 
 _SCALAR_FIELDS = [name for name, size in NUMBER_FIELDS.items() if size == 1]
 _VECTOR_FIELDS = [(name, size) for name, size in NUMBER_FIELDS.items() if size > 1]
+_ARRAY_FIELDS = [name for name, _ in _VECTOR_FIELDS if name not in ("factors", "trail")]
+"""The vectors kept as arrays in a snapshot: in NUMBER_FIELDS after the scalars, then
+`factors`, then `trail` (checked here: `_encode` writes them in those four runs)."""
+assert [*_SCALAR_FIELDS, *_ARRAY_FIELDS, "factors", "trail"] == list(NUMBER_FIELDS)
+_scalars_of = operator.attrgetter(*_SCALAR_FIELDS)
+_arrays_of = operator.attrgetter(*_ARRAY_FIELDS)
 _HINTS = typing.get_type_hints(Snapshot)
 _OPTIONAL = frozenset(n for n in _SCALAR_FIELDS if type(None) in typing.get_args(_HINTS[n]))
 _INTS = frozenset(n for n in _SCALAR_FIELDS if int in (_HINTS[n], *typing.get_args(_HINTS[n])))
@@ -289,20 +296,15 @@ class SnapshotReader:
 
 def _encode(snapshot: Snapshot, data: np.ndarray) -> None:
     """The snapshot's numbers into a slot's `data`, in NUMBER_FIELDS order."""
-    n = len(_SCALAR_FIELDS)
-    values = [getattr(snapshot, name) for name in _SCALAR_FIELDS]
-    data[:n] = [math.nan if value is None else value for value in values]
-    at = n
-    for name, size in _VECTOR_FIELDS:
-        if name == "factors":
-            data[at : at + size] = [snapshot.factors[column] for column in FACTOR_COLUMNS]
-        elif name == "trail":
-            trail = snapshot.trail
-            data[at] = len(trail)
-            data[at + 1 : at + 1 + trail.size] = trail.ravel()
-        else:
-            data[at : at + size] = getattr(snapshot, name)
-        at += size
+    data[: _AT[_ARRAY_FIELDS[0]]] = [
+        math.nan if value is None else value for value in _scalars_of(snapshot)
+    ]
+    data[_AT[_ARRAY_FIELDS[0]] : _AT["factors"]] = np.concatenate(_arrays_of(snapshot))
+    factors = snapshot.factors
+    data[_AT["factors"] : _AT["trail"]] = [factors[column] for column in FACTOR_COLUMNS]
+    trail = snapshot.trail
+    data[_AT["trail"]] = len(trail)
+    data[_AT["trail"] + 1 : _AT["trail"] + 1 + trail.size] = trail.ravel()
 
 
 def _decode(data: np.ndarray, texts: dict[str, Any]) -> Snapshot:
