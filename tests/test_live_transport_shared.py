@@ -204,9 +204,9 @@ def test_a_reader_never_sees_a_torn_snapshot(session, slots):
     reader = SnapshotReader(slots, slot, session.id)
     texts.give(reader)
     try:
-        seen = set()
+        seen, heads = set(), set()
         end = time.monotonic() + 3.0
-        while time.monotonic() < end or len(seen) < 100:
+        while time.monotonic() < end or len(seen) < 100 or len(heads) < 100:
             read = reader.read()
             assert read is not None
             k = read.steps
@@ -217,16 +217,20 @@ def test_a_reader_never_sees_a_torn_snapshot(session, slots):
             for vector in (read.q, read.x, read.handle, read.f, read.v_s, read.x_d, read.trail):
                 assert (vector == float(k)).all(), (k, vector)
             assert read.trail.shape == (TRAIL_LENGTH, 3)
-            wall_time, values = reader.fields(("t", "steps", "x", "q", "x_d"))
+            head = reader.fields(("t", "steps", "x", "q", "x_d"))
+            if head is None:  # the writer descheduled mid-write past READ_TRIES (a busy machine)
+                continue
+            wall_time, values = head
             k = values["steps"]
             if k >= FIRST:
+                heads.add(k)
                 assert values["t"] == wall_time == float(k)
                 assert values["x"] == values["x_d"] == [float(k)] * 3, k
                 assert values["q"] == [float(k)] * 7, k
     finally:
         stop.set()
         child.join(10)
-    assert len(seen) >= 100  # it read while the writer wrote
+    assert len(seen) >= 100 and len(heads) >= 100  # it read while the writer wrote
 
 
 def test_a_slot_another_session_took_is_not_read_as_the_first_one():

@@ -11,7 +11,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -98,26 +98,40 @@ def arm(sim: str) -> Iterator[FrankaRobot]:
     robot.close()
 
 
-def run_profile(arm: FrankaRobot, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Command each row of `v` ((n, 3), m/s) for one step; the EE displacement sensed before
-    each command ((n, 3), m) and the requested one up to it ((n, 3), m): each command
-    integrated over the arm's clock until the next state (a step this busy machine runs late
-    is one more period the arm holds that command, and the real arm would abort)."""
-    xs, ts = np.empty_like(v), np.empty(len(v))
-    for i, row in enumerate(v):
+def run_profile(
+    arm: FrankaRobot, velocity: Callable[[float], np.ndarray], seconds: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Command `velocity(t)` (m/s, (3,); t the arm's clock since the first state, s) at each
+    step until the arm's clock has run `seconds`; the EE displacement sensed before each
+    command ((n, 3), m) and the requested one up to it ((n, 3), m): each command integrated
+    over the arm's clock until the next state. Timed by the arm's clock, not by a count of
+    steps: a step this busy machine runs late is one more period the arm holds that command
+    (the real arm would abort), and the profile still ends where the arm's time says."""
+    xs, ts, vs = [], [], []
+    while not ts or ts[-1] - ts[0] < seconds:
         state = arm.sense()
         assert state.safety_ok, state.safety_message
-        xs[i], ts[i] = state.x, arm.time
-        arm.command(row)
-    steps = np.diff(ts)[:, None] * v[:-1]
-    return xs - xs[0], np.vstack([np.zeros(3), np.cumsum(steps, axis=0)])
+        xs.append(state.x.copy())
+        ts.append(arm.time)
+        vs.append(np.asarray(velocity(ts[-1] - ts[0]), dtype=float))
+        arm.command(vs[-1])
+    x, t, v = np.array(xs), np.array(ts), np.array(vs)
+    steps = np.diff(t)[:, None] * v[:-1]
+    return x - x[0], np.vstack([np.zeros(3), np.cumsum(steps, axis=0)])
 
 
-def sine(amplitude: float, frequency: float, seconds: float) -> np.ndarray:
-    t = np.arange(round(seconds * 1000)) * 1e-3
-    v = np.zeros((t.size, 3))
-    v[:, 0] = amplitude * np.sin(2 * math.pi * frequency * t)
-    return v
+def sine(
+    amplitude: float, frequency: float, axis: int = 0, until: float = math.inf
+) -> Callable[[float], np.ndarray]:
+    """v(t): `amplitude` sin(2 pi `frequency` t) (m/s) along `axis` up to `until` s, 0 after."""
+
+    def velocity(t: float) -> np.ndarray:
+        v = np.zeros(3)
+        if t < until:
+            v[axis] = amplitude * math.sin(2 * math.pi * frequency * t)
+        return v
+
+    return velocity
 
 
 def test_connects_and_reads_the_state(arm: FrankaRobot) -> None:
@@ -133,8 +147,7 @@ def test_connects_and_reads_the_state(arm: FrankaRobot) -> None:
 
 def test_a_velocity_profile_moves_the_ee_as_commanded(arm: FrankaRobot) -> None:
     """Half a period of a 5 cm/s sine at 0.5 Hz, then rest: 2A/omega = 31.8 mm along x."""
-    v = np.vstack([sine(0.05, 0.5, 1.0), np.zeros((300, 3))])
-    moved, requested = run_profile(arm, v)
+    moved, requested = run_profile(arm, sine(0.05, 0.5, until=1.0), 1.3)
     np.testing.assert_allclose(requested[-1], (2 * 0.05 / math.pi, 0, 0), atol=2e-3)
     assert np.abs(moved - requested).max() < TOLERANCE
     rotation = arm._pose[:3, :3]
@@ -145,14 +158,14 @@ def test_a_velocity_profile_moves_the_ee_as_commanded(arm: FrankaRobot) -> None:
 def test_a_whole_period_sine_moves_the_ee_and_brings_it_back(arm: FrankaRobot) -> None:
     """The issue's probe: a 5 cm/s sine over 2 s at 0.5 Hz. The EE goes 31.8 mm out and comes
     back: compared start to end it "did not move"."""
-    moved, requested = run_profile(arm, sine(0.05, 0.5, 2.0))
+    moved, requested = run_profile(arm, sine(0.05, 0.5), 2.0)
     assert moved[:, 0].max() > 0.030
     assert abs(moved[-1, 0]) < TOLERANCE
     assert np.abs(moved - requested).max() < TOLERANCE
 
 
 def test_stop_latches_until_recover(arm: FrankaRobot) -> None:
-    run_profile(arm, np.tile((0.05, 0.0, 0.0), (200, 1)))
+    run_profile(arm, lambda t: np.array([0.05, 0.0, 0.0]), 0.2)
     arm.stop("watchdog: test")
     assert not arm.reflex.ok and arm.reflex.message == "watchdog: test"
     start = arm.sense().x
@@ -162,7 +175,7 @@ def test_stop_latches_until_recover(arm: FrankaRobot) -> None:
     assert not state.safety_ok
     assert np.abs(state.x - start).max() < 2e-4
     arm.recover()
-    moved, requested = run_profile(arm, np.roll(sine(0.05, 0.5, 1.0), 1, axis=1))  # along y
+    moved, requested = run_profile(arm, sine(0.05, 0.5, axis=1), 1.0)  # along y
     # along y franky-sim's velocity servo (no position loop) falls ~10 % short: docs/franka.md
     assert np.abs(moved - requested).max() < 0.1 * requested[-1, 1]
     arm.reset()
