@@ -67,10 +67,11 @@ READ_TRIES = 1000
 """Reads of a slot a reader tries before it gives up (a writer stuck mid-write)."""
 
 _SCALAR_FIELDS = [name for name, size in NUMBER_FIELDS.items() if size == 1]
-_VECTOR_FIELDS = [(name, size) for name, size in NUMBER_FIELDS.items() if size > 1]
-_ARRAY_FIELDS = [name for name, _ in _VECTOR_FIELDS if name not in ("factors", "trail")]
+_ARRAY_FIELDS = [
+    name for name, size in NUMBER_FIELDS.items() if size > 1 and name not in ("factors", "trail")
+]
 """The vectors kept as arrays in a snapshot: in NUMBER_FIELDS after the scalars, then
-`factors`, then `trail` (checked here: `_encode` writes them in those four runs)."""
+`factors`, then `trail` (checked here: `_encode` and `_decode` take them in those four runs)."""
 assert [*_SCALAR_FIELDS, *_ARRAY_FIELDS, "factors", "trail"] == list(NUMBER_FIELDS)
 _scalars_of = operator.attrgetter(*_SCALAR_FIELDS)
 _arrays_of = operator.attrgetter(*_ARRAY_FIELDS)
@@ -312,16 +313,12 @@ def _decode(data: np.ndarray, texts: dict[str, Any]) -> Snapshot:
     values: dict[str, Any] = dict(texts)
     for name, value in zip(_SCALAR_FIELDS, data[: len(_SCALAR_FIELDS)].tolist(), strict=True):
         values[name] = _scalar(name, value)
-    at = len(_SCALAR_FIELDS)
-    for name, size in _VECTOR_FIELDS:
-        if name == "factors":
-            values[name] = dict(zip(FACTOR_COLUMNS, data[at : at + size].tolist(), strict=True))
-        elif name == "trail":
-            count = int(data[at])
-            values[name] = data[at + 1 : at + 1 + 3 * count].reshape(count, 3).copy()
-        else:
-            values[name] = data[at : at + size].copy()
-        at += size
+    for name in _ARRAY_FIELDS:
+        values[name] = data[_AT[name] : _AT[name] + NUMBER_FIELDS[name]].copy()
+    factors = data[_AT["factors"] : _AT["trail"]].tolist()
+    values["factors"] = dict(zip(FACTOR_COLUMNS, factors, strict=True))
+    at, count = _AT["trail"], int(data[_AT["trail"]])
+    values["trail"] = data[at + 1 : at + 1 + 3 * count].reshape(count, 3).copy()
     return Snapshot(**values)
 
 
