@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -216,8 +217,10 @@ def test_trial_rows_metrics_and_csv(tmp_path):
     recorder = Recorder(tmp_path / "db.sqlite3")
     trial_id = begin(recorder)
     rows = circle_rows(6000)
-    for i in range(0, len(rows), 100):
-        recorder.append(trial_id, rows[i : i + 100])
+    # blocks of whole INSERTs of SAMPLES_PER_INSERT rows, of fewer, and of both, in turn
+    starts = np.cumsum([0, *[100, 37, 1, 20, 42] * 30])
+    for start, end in itertools.pairwise(starts):
+        recorder.append(trial_id, np.array(rows[start:end]))
     received = []
     recorder.end_trial(trial_id, "completed", CIRCLE, lambda *end: received.append(end))
     assert recorder.flush()

@@ -14,6 +14,7 @@ app.recording.recorder); until then, the reader reads them as NULL (`select_tria
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 from app.loop.samples import SAMPLE_COLUMNS
@@ -86,8 +87,19 @@ END_TRIAL = (
     "UPDATE trials SET status = ?, ended_at = ?, metrics_json = ?, samples_taken = ? WHERE id = ?"
 )
 """Parameters: status, ended_at (Unix time, s), metrics_json, samples_taken, trial id."""
-INSERT_SAMPLE = f"INSERT INTO samples VALUES ({', '.join('?' * (2 + len(SAMPLE_COLUMNS)))})"
-"""Parameters: trial id, k, then one value per name in SAMPLE_COLUMNS."""
+SAMPLES_PER_INSERT = 20
+"""Samples inserted by one statement: SQLite's work per row is the same, the binding's and the
+statement's fewer (8.1-8.9 against 10.2-10.9 us a row on the 2-core machine, docs/recording.md)."""
+
+
+@functools.cache
+def insert_samples(rows: int) -> str:
+    """The INSERT of `rows` samples in one statement. Parameters, row after row: trial id, k,
+    then one value per name in SAMPLE_COLUMNS."""
+    row = f"({', '.join('?' * (2 + len(SAMPLE_COLUMNS)))})"
+    return f"INSERT INTO samples VALUES {', '.join([row] * rows)}"
+
+
 LAST_TRIAL_ID = "SELECT COALESCE(MAX(id), 0) FROM trials"
 
 

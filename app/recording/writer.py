@@ -29,7 +29,13 @@ import numpy as np
 from app.loop.samples import SAMPLE_COLUMNS
 from app.recording import messages
 from app.recording.recorder import WRITER_NICE, metrics_of, stored_metric_params
-from app.recording.schema import END_TRIAL, INSERT_SAMPLE, INSERT_TRIAL, TrialRow
+from app.recording.schema import (
+    END_TRIAL,
+    INSERT_TRIAL,
+    SAMPLES_PER_INSERT,
+    TrialRow,
+    insert_samples,
+)
 from controller.metrics import MetricParams
 
 COMMIT_PERIOD = 0.2
@@ -48,6 +54,31 @@ class _Ending:
     ended_at: float
     metrics_json: str | None
     samples: int
+
+
+@dataclass(frozen=True, slots=True)
+class _Samples:
+    """A block of a trial's rows as the parameters of its INSERTs (`insert_samples`): `groups`
+    of SAMPLES_PER_INSERT rows each, then the `rest`, fewer."""
+
+    trial_id: int
+    count: int
+    groups: list[list[float]]
+    rest: list[float]
+
+    @classmethod
+    def of(cls, trial_id: int, k0: int, rows: np.ndarray) -> _Samples:
+        """`rows` (N, len(SAMPLE_COLUMNS)), the trial's from k0 on. The trial id and k go as
+        floats, which the INTEGER columns store as the integers they are."""
+        count = len(rows)
+        width = 2 + len(SAMPLE_COLUMNS)
+        table = np.empty((count, width))
+        table[:, 0] = trial_id
+        table[:, 1] = np.arange(k0, k0 + count)
+        table[:, 2:] = rows
+        whole = count - count % SAMPLES_PER_INSERT
+        groups = table[:whole].reshape(-1, SAMPLES_PER_INSERT * width).tolist()
+        return cls(trial_id, count, groups, table[whole:].ravel().tolist())
 
 
 class Writer:
@@ -91,7 +122,7 @@ class Writer:
 
     def write(self, items: list[messages.Item]) -> None:
         """Apply queued items in one transaction; then answer flushes and trials' ends."""
-        work: list[TrialRow | _Ending | tuple[int, list[Any]]] = []
+        work: list[TrialRow | _Ending | _Samples] = []
         ended: dict[int, dict[str, Any] | None] = {}
         """Each ended trial's metrics, for its answer."""
         for item in items:
@@ -101,13 +132,11 @@ class Writer:
                     self.params[trial.id] = stored_metric_params(trial)
                     work.append(trial)
                 case messages.Rows(trial_id=trial_id, rows=rows):
+                    block = np.asarray(rows, dtype=float)
                     k0 = self.counts.get(trial_id, 0)
-                    self.counts[trial_id] = k0 + len(rows)
-                    self.buffers.setdefault(trial_id, []).append(np.asarray(rows, dtype=float))
-                    params = [
-                        (trial_id, k0 + i, *row) for i, row in enumerate(np.asarray(rows).tolist())
-                    ]
-                    work.append((trial_id, params))
+                    self.counts[trial_id] = k0 + len(block)
+                    self.buffers.setdefault(trial_id, []).append(block)
+                    work.append(_Samples.of(trial_id, k0, block))
                 case messages.End(trial_id=trial_id, status=status, ended_at=ended_at, path=path):
                     blocks = self.buffers.pop(trial_id, [])
                     samples = self.counts.pop(trial_id, 0)
@@ -126,9 +155,7 @@ class Writer:
                 status = self._ended_status(item.trial_id, item.status)  # as written, or to be
                 self.replies.send(messages.Answer(item.token, ended[item.trial_id], status))
 
-    def commit(
-        self, work: list[TrialRow | _Ending | tuple[int, list[Any]]], room: bool = False
-    ) -> None:
+    def commit(self, work: list[TrialRow | _Ending | _Samples], room: bool = False) -> None:
         """Write what is unwritten, then `work`, in one transaction (see the class). After a
         failure, writing counts as recovered once rows are written, or with `room` (the disk
         has room again): a trial's end alone may fit where rows do not."""
@@ -145,14 +172,17 @@ class Writer:
                     self.db.execute(END_TRIAL, (status, part.ended_at, part.metrics_json,
                                                 part.samples, part.trial_id))  # fmt: skip
                 else:
-                    self.db.executemany(INSERT_SAMPLE, part[1])
+                    if part.groups:
+                        self.db.executemany(insert_samples(SAMPLES_PER_INSERT), part.groups)
+                    if part.rest:
+                        self.db.execute(insert_samples(part.count % SAMPLES_PER_INSERT), part.rest)
             self.db.execute("COMMIT")
         except sqlite3.Error as error:
             self._roll_back()
             self.unwritten = [p for p in batch if isinstance(p, TrialRow | _Ending)]
             for part in batch:
-                if isinstance(part, tuple):
-                    self.lost[part[0]] = self.lost.get(part[0], 0) + len(part[1])
+                if isinstance(part, _Samples):
+                    self.lost[part.trial_id] = self.lost.get(part.trial_id, 0) + part.count
             failure = messages.Status.failure(f"cannot write {self.db_path}", error).message
             if failure != self.failure:
                 self.replies.send(messages.Status(False, failure))
@@ -162,7 +192,7 @@ class Writer:
         for part in batch:
             if isinstance(part, _Ending):
                 self.lost.pop(part.trial_id, None)
-        if self.failure is not None and (room or any(isinstance(p, tuple) for p in batch)):
+        if self.failure is not None and (room or any(isinstance(p, _Samples) for p in batch)):
             self.failure = None
             self.replies.send(messages.Status(True, f"recording to {self.db_path} again"))
 
