@@ -6,18 +6,20 @@ object: plant_step_us (a bare mj_step of the bundled model), law_step_us,
 interface_step_us, loop_step_us (one full step: plant, sensor, law, interface),
 session_step_us (one full tick of a live session: the step, the autopilot's person, the
 trial's recording into a database, the statistics and the trail) and realtime_factor
-(1000 / loop_step_us), all medians of the same run.
+(1000 / loop_step_us), all medians of the same run, its figures taken in turn (`medians_us`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
@@ -32,21 +34,36 @@ from controller import LawParams
 from controller.params import DT
 from robot.robot import Robot
 
+ROUNDS = 10
+"""The rounds `medians_us` takes its figures in, each figure's calls in turn."""
 
-def median_us(
-    step: Callable[[], object], n: int, prepare: Callable[[], object] = lambda: None
-) -> float:
-    """Median wall time (us) of n calls of step(), each after an untimed prepare(), following
-    n // 10 untimed warm-up rounds."""
+
+@dataclass(frozen=True, slots=True)
+class Timed:
+    """One figure: `step()` timed, each call after an untimed `prepare()`."""
+
+    step: Callable[[], object]
+    prepare: Callable[[], object] = lambda: None
+
+
+def medians_us(figures: Mapping[str, Timed], n: int) -> dict[str, float]:
+    """The median wall time (us) of n calls of each figure's step, taken in ROUNDS rounds, each
+    round n // ROUNDS calls of every figure in turn, the first tenth of each untimed (warm-up).
+    Taken in turn, the machine's speed, which drifts within minutes, weighs on every figure
+    alike, so their ratios hold where their values move."""
     clock = time.perf_counter_ns
-    times = []
-    for k in range(n + n // 10):
-        prepare()
-        start = clock()
-        step()
-        if k >= n // 10:
-            times.append(clock() - start)
-    return statistics.median(times) / 1000.0
+    times: dict[str, list[int]] = {name: [] for name in figures}
+    calls = max(1, n // ROUNDS)
+    for _ in range(ROUNDS):
+        for name, timed in figures.items():
+            step, prepare, kept = timed.step, timed.prepare, times[name]
+            for k in range(calls + calls // 10):
+                prepare()
+                start = clock()
+                step()
+                if k >= calls // 10:
+                    kept.append(clock() - start)
+    return {name: statistics.median(kept) / 1000.0 for name, kept in times.items()}
 
 
 def circling_push(station: Station, push: float = 8.0) -> np.ndarray:
@@ -56,16 +73,33 @@ def circling_push(station: Station, push: float = 8.0) -> np.ndarray:
     return push * path.tangent(s_near) + 200.0 * (path.point(s_near) - x)
 
 
-def law_step_us(n: int) -> float:
-    station = Station(Robot(), "shared")
+def law_step(station: Station) -> Timed:
+    """The shared law's step on the study circle of `station`, at its start, pushed."""
     law = station_law("shared", LawParams(), station.path)
     x, f = station.path.point(0.0), circling_push(station)
-    return median_us(lambda: law.step(x, f), n)
+    return Timed(lambda: law.step(x, f))
 
 
-def session_step_us(n: int) -> float:
+def loop_step(station: Station) -> Timed:
+    """One full step (plant, sensor, law, interface) of `station`, pushed along the path."""
+    station.reset()
+    force = [np.zeros(3)]
+
+    def push() -> None:
+        force[0] = circling_push(station)
+
+    return Timed(lambda: station.step(force[0]), push)
+
+
+def loop_step_us(n: int) -> float:
+    """The median of n `loop_step`s of a new station (us)."""
+    return medians_us({"loop": loop_step(Station(Robot(), "shared"))}, n)["loop"]
+
+
+@contextlib.contextmanager
+def session_tick() -> Iterator[Timed]:
     """One live session's tick, in a trial driven by the autopilot and recorded into a
-    database in a temporary folder, stepped here instead of by its loop thread."""
+    database in a temporary folder, stepped by the caller instead of by its loop thread."""
     with tempfile.TemporaryDirectory() as folder:
         recorder = Recorder(Path(folder) / "bench.sqlite3")
         scheduler = LoopScheduler(DT)
@@ -74,45 +108,30 @@ def session_step_us(n: int) -> float:
         session.set_autopilot(True)
         session.start_trial("bench", "dominant", loops=100)
         try:
-            return median_us(lambda: session.tick(0.0), n)
+            yield Timed(lambda: session.tick(0.0))
         finally:
             session.close()
             recorder.close()
 
 
-def loop_step_us(n: int, station: Station | None = None) -> float:
-    """One full step (plant, sensor, law, interface) of `station` (a new one if None), pushed
-    along the path."""
-    station = station or Station(Robot(), "shared")
-    station.reset()
-    force = [np.zeros(3)]
-
-    def push() -> None:
-        force[0] = circling_push(station)
-
-    return median_us(lambda: station.step(force[0]), n, prepare=push)
-
-
 def measure(n: int) -> dict[str, float]:
-    robot = Robot()
-    station = Station(robot, "shared")
-    model, data = robot.plant.model, robot.plant.data
-    plant = median_us(lambda: mujoco.mj_step(model, data), n)
-    robot.reset()
+    """Every figure, n calls each, taken in turn (`medians_us`); each on a robot of its own."""
+    plant_robot, interface_robot = Robot(), Robot()
+    model, data = plant_robot.plant.model, plant_robot.plant.data
     v = np.array([0.0, -0.05, 0.0])
-    interface = median_us(lambda: robot.interface.step(v), n)
-    law = law_step_us(n)
-    loop = loop_step_us(n, station)
-    session = session_step_us(n)
-    return {
-        "plant_step_us": round(plant, 2),
-        "law_step_us": round(law, 2),
-        "interface_step_us": round(interface, 2),
-        "loop_step_us": round(loop, 2),
-        "session_step_us": round(session, 2),
-        "realtime_factor": round(1000.0 / loop, 1),
-        "steps": n,
-    }
+    with session_tick() as tick:
+        figures = medians_us(
+            {
+                "plant_step_us": Timed(lambda: mujoco.mj_step(model, data)),
+                "law_step_us": law_step(Station(Robot(), "shared")),
+                "interface_step_us": Timed(lambda: interface_robot.interface.step(v)),
+                "loop_step_us": loop_step(Station(Robot(), "shared")),
+                "session_step_us": tick,
+            },
+            n,
+        )
+    rounded = {name: round(value, 2) for name, value in figures.items()}
+    return rounded | {"realtime_factor": round(1000.0 / figures["loop_step_us"], 1), "steps": n}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -129,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"pbsc bench: --steps must be >= 100, got {args.steps}", file=sys.stderr)
         return 2
     if args.law:
-        median = law_step_us(args.steps)
+        median = medians_us({"law": law_step(Station(Robot(), "shared"))}, args.steps)["law"]
         print(f"law_step_us (shared, circle, median of {args.steps}): {median:.2f}")
         return 0
     figures = measure(args.steps)
