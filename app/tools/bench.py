@@ -47,8 +47,8 @@ class Timed:
 
 
 def medians_us(figures: Mapping[str, Timed], n: int) -> dict[str, float]:
-    """The median wall time (us) of n calls of each figure's step, taken in ROUNDS rounds, each
-    round n // ROUNDS calls of every figure in turn, the first tenth of each untimed (warm-up).
+    """The median wall time (us) of each figure's step, timed n // ROUNDS times in each of
+    ROUNDS rounds, every figure in turn within a round, after a tenth as many untimed (warm-up).
     Taken in turn, the machine's speed, which drifts within minutes, weighs on every figure
     alike, so their ratios hold where their values move."""
     clock = time.perf_counter_ns
