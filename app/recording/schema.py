@@ -89,7 +89,7 @@ END_TRIAL = (
 """Parameters: status, ended_at (Unix time, s), metrics_json, samples_taken, trial id."""
 SAMPLES_PER_INSERT = 20
 """Samples inserted by one statement: SQLite's work per row is the same, the binding's and the
-statement's fewer (8.1-8.9 against 10.2-10.9 us a row on the 2-core machine, docs/recording.md)."""
+statements' less (measured in docs/recording.md)."""
 
 
 @functools.cache
