@@ -59,6 +59,18 @@ def measure(force, state, bias, constants, walk, noise, cursors, drift, reading)
         apply_deadband(reading, constants[DEADBAND])
 
 
+def walk_due(constants: np.ndarray, cursors: np.ndarray) -> bool:
+    """Whether the sensor of `constants` and `cursors` (a `ForceSensor`'s) needs its next second
+    of bias walk drawn (`ForceSensor.prepare`) before its next reading; plain enough for numba
+    (app.live.periods compiles it)."""
+    return constants[DRIFTS] != 0.0 and cursors[NEXT_WALK] == NOISE_BLOCK
+
+
+def noise_due(constants: np.ndarray, cursors: np.ndarray) -> bool:
+    """As `walk_due`, for its next second of noise."""
+    return constants[NOISE_STD] > 0.0 and cursors[NEXT_NOISE] == NOISE_BLOCK
+
+
 class ForceSensor:
     """Sampled at DT: y_k = y_{k-1} + alpha (f_k - y_{k-1}), alpha = 1 - exp(-2 pi f_c DT)
     (exact discretisation of a first-order lag under zero-order hold); a bias random walk
@@ -111,12 +123,11 @@ class ForceSensor:
         """Draw the next second of the walk or of the noise once the last is used up (before
         each `measure` call): one draw a second, not one per sample, since each releases the
         GIL (robot/plant.py); the same streams as one draw of 3 per sample."""
-        p = self.params
-        if p.drift > 0.0 and self.cursors[NEXT_WALK] == NOISE_BLOCK:
+        if walk_due(self.constants, self.cursors):
             steps = self._drift_rng.standard_normal((NOISE_BLOCK, 3)) * self._step
             self.walk[:] = self.drift + np.cumsum(steps, axis=0)
             self.cursors[NEXT_WALK] = 0
-        if p.noise_std > 0.0 and self.cursors[NEXT_NOISE] == NOISE_BLOCK:
+        if noise_due(self.constants, self.cursors):
             self.noise[:] = self._rng.standard_normal((NOISE_BLOCK, 3))
             self.cursors[NEXT_NOISE] = 0
 

@@ -163,6 +163,8 @@ def test_close_ends_a_running_trial_and_frees_the_slot(manager, recorder):
 def test_the_session_stepped_first_turns_with_every_period(recorder):
     manager = SessionManager(3, recorder)
     sessions = [manager.create("headless") for _ in range(3)]
+    for session in sessions:  # a handle each: every period through `tick` (no batches)
+        session.set_handle(session.ee_home)
     calls = []
     recording = threading.Event()
 
@@ -205,6 +207,7 @@ def test_the_periods_start_at_the_phase_of_the_monotonic_clock(recorder, phase):
     time.perf_counter (CLOCK_MONOTONIC, one clock for every process)."""
     manager = SessionManager(1, recorder, phase=phase)
     session = manager.create("headless")
+    session.set_handle(session.ee_home)  # every period through `tick` (no batches)
     deadlines = []
     tick = session.tick
 

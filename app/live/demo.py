@@ -34,9 +34,9 @@ from urllib.parse import quote
 
 import uvicorn
 
-# the compiled period: its kernel compiles (or loads from the cache) here, once, before the
-# loop processes that step it start
-import app.loop.tick  # noqa: F401
+# the compiled period and the periods' run: their kernels compile (or load from the cache)
+# here, once, before the loop processes that step them start
+import app.live.periods  # noqa: F401
 from app.live.protocol.registry import Study
 from app.live.rest.app import create_app
 from app.live.rest.feedback import WS_MAX_BYTES

@@ -1,7 +1,9 @@
 """The 1 kHz loop thread, its real-time priority, and the interpreter's and the CPUs' tuning it
 needs.
 
-`LoopScheduler` knows nothing of sessions: it steps anything that implements `Periodic`.
+`LoopScheduler` knows nothing of sessions: it steps anything that implements `Periodic`, period
+by period, or many periods in one compiled call (app.live.periods) when every member offers its
+next periods as a lane (app.live.lanes).
 """
 
 from __future__ import annotations
@@ -16,6 +18,10 @@ import threading
 import time
 from collections.abc import Callable
 from typing import Protocol
+
+import numpy as np
+
+from app.live.lanes import NEXT_DEADLINE, OUT, PREVIOUS, TURN
 
 MAX_LAG = 0.1
 """Wall time (s) the loop may fall behind before it gives up catching up and drops the lag."""
@@ -56,6 +62,14 @@ class Periodic(Protocol):
     def after_burst(self, now: float) -> None:
         """Work that is not every step (statistics, the snapshot), after a burst of steps that
         ended at wall time `now` (s, `time.perf_counter`)."""
+
+    def begin_periods(self, now: float) -> np.ndarray | None:
+        """The member's next periods as a lane (app.live.lanes) for app.live.periods's `run`,
+        the member kept from any other change until `end_periods`; None if its next period
+        needs `tick`. `now`: wall time (s)."""
+
+    def end_periods(self, periods: int) -> None:
+        """After `run` stepped `periods` periods of the lane `begin_periods` gave (0: none)."""
 
 
 class LoopScheduler:
@@ -127,6 +141,7 @@ class LoopScheduler:
         clock = time.perf_counter
         dt = self.dt
         turn = 0
+        out = np.zeros(OUT)
         previous = clock()
         deadline = (math.floor(previous / dt) + 1) * dt + self.phase
         while True:
@@ -137,7 +152,14 @@ class LoopScheduler:
                 continue
             now = clock()
             if now < deadline:
-                time.sleep(deadline - now)
+                ran = self._periods(members, now, deadline, previous, turn, out)
+                if ran:
+                    deadline, previous, turn = out[NEXT_DEADLINE], out[PREVIOUS], int(out[TURN])
+                    now = clock()
+                    for member in members:
+                        member.after_burst(now)
+                elif clock() < deadline:
+                    time.sleep(max(0.0, deadline - clock()))
                 continue
             for _ in range(MAX_BURST):
                 members = self._members  # one added or removed counts from the next period on
@@ -169,6 +191,53 @@ class LoopScheduler:
                 now = clock()
             for member in members:
                 member.after_burst(now)
+
+    def _periods(
+        self,
+        members: tuple[Periodic, ...],
+        now: float,
+        deadline: float,
+        previous: float,
+        turn: int,
+        out: np.ndarray,
+    ) -> int:
+        """The periods from `deadline` on in one compiled call, if every member offers a lane:
+        how many ran (0 if one did not, or the first period needs Python), `run`'s report in
+        `out`. A member whose `begin_periods` or `end_periods` raises is reported to `on_fault`
+        (without it, the error ends the loop thread) and its periods are stepped by `tick`."""
+        begun: list[Periodic] = []
+        lanes = []
+        ran = 0
+        try:
+            for member in members:
+                lane = self._begin(member, now)
+                if lane is None:
+                    break
+                begun.append(member)
+                lanes.append(lane)
+            if len(begun) == len(members):
+                from app.live.periods import run  # loaded by the members' first lanes' makers
+
+                ran = run(np.stack(lanes), deadline, self.dt, MAX_LAG, self._stall_bound,
+                          previous, turn, out)  # fmt: skip
+        finally:
+            for member in begun:
+                try:
+                    member.end_periods(ran if len(begun) == len(members) else 0)
+                except Exception as error:  # any: the loop outlives it, its robot stops
+                    if self._on_fault is None:
+                        raise
+                    self._fault(f"a loop step raised {type(error).__name__}: {error}", member)
+        return ran
+
+    def _begin(self, member: Periodic, now: float) -> np.ndarray | None:
+        try:
+            return member.begin_periods(now)
+        except Exception as error:  # any: as a step that raises
+            if self._on_fault is None:
+                raise
+            self._fault(f"a loop step raised {type(error).__name__}: {error}", member)
+            return None
 
     def _fault(self, reason: str, member: Periodic | None) -> None:
         if self._on_fault is not None:

@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from app.live import lanes
 from app.live.scheduler import LoopScheduler
 from app.live.session_api import HANDLE_REACH, InvalidInput, SessionError
 from app.live.snapshot import Snapshot, to_json
@@ -103,9 +104,13 @@ class Session:
         self.center = self.path.center
         """Centre of the path's bounding box (m, (3,)): the handle's reach is measured from it."""
         self.station = Station(robot, mode, params, self.path)
+        if self.station.tick is not None:
+            # the periods' compiled run (app.live.periods, which the scheduler calls): compiled,
+            # or loaded from the cache, here, not in the loop thread's first batch
+            import app.live.periods  # noqa: F401
         self._on_close = on_close
         self._on_publish = on_publish
-        self._lock = threading.Lock()
+        self._lock = _SessionLock()
         self._stop = threading.Event()
         self.closed = False
         # Input: the handle (None while released) or the autopilot's simulated person.
@@ -132,6 +137,8 @@ class Session:
         self._last_publish = self._loop_start
         self._stats = LoopStats(DT, self._loop_start)
         self._trail = Trail(self.station.state.x)
+        self._clock = np.zeros(lanes.CLOCK_FIELDS)
+        self._lane = self._fixed_lane()
         self._publish()
         self._scheduler = scheduler or LoopScheduler(DT)
         self._scheduler.add(self)
@@ -327,6 +334,30 @@ class Session:
         """The loop fell behind and gives up `periods` periods."""
         self._stats.drop(periods)
 
+    def begin_periods(self, now: float) -> np.ndarray | None:
+        """The session's lane (app.live.lanes), holding its lock until `end_periods`, if each
+        of its next periods is its compiled period (a simulated robot with its reflex ok, and
+        the autopilot's person, or no person, handle or trial); else None, the lock not held.
+        The lane allows the periods until the next snapshot is due at wall time `now` (s)."""
+        self._lock.acquire()
+        try:
+            lane = self._next_lane(now)
+        except BaseException:
+            self._lock.release()
+            raise
+        if lane is None:
+            self._lock.release()
+        return lane
+
+    def end_periods(self, periods: int) -> None:
+        """After `periods` periods of the lane `begin_periods` gave (app.live.periods.run):
+        what `tick` does after its step in Python, for the last of them; the lock released."""
+        try:
+            if periods:
+                self._ran_periods(periods)
+        finally:
+            self._lock.release()
+
     def after_burst(self, now: float) -> None:
         """The statistics and, every PUBLISH_PERIOD, the snapshot."""
         self._stats.update(now)
@@ -375,6 +406,66 @@ class Session:
             self.recorder.append(self._running_trial_id(), self._block[: self._filled].copy())
             self._filled = 0
 
+    def _fixed_lane(self) -> np.ndarray:
+        """A lane with the addresses of the arrays the session keeps for its life."""
+        lane = np.zeros(lanes.LANE, dtype=np.int64)
+        trail = self._trail
+        lane[lanes.CLOCK] = self._clock.ctypes.data
+        lane[lanes.HIST] = self._stats.hist.ctypes.data
+        lane[lanes.BOOK] = self._stats.book.ctypes.data
+        lane[lanes.BUFFER], lane[lanes.BUFFER_ROWS] = trail.buffer.ctypes.data, len(trail.buffer)
+        lane[lanes.RING], lane[lanes.EVERY] = trail.ring.ctypes.data, trail.every
+        lane[lanes.BLOCK_ROWS], lane[lanes.COLUMNS] = self._block.shape
+        return lane
+
+    def _next_lane(self, now: float) -> np.ndarray | None:
+        station = self.station
+        tick = station.tick
+        if self._lock.waiting or self._stop.is_set() or tick is None:
+            return None  # a command waits: the next period through `tick`, which sleeps unlocked
+        if not station.state.safety_ok:
+            return None
+        person = self._person
+        trial = self._trial if self._trial_status == "running" else None
+        if person is not None:
+            if tick.person is not person:
+                return None
+        elif self._handle is not None or trial is not None:
+            return None
+        lane, clock = self._lane, self._clock
+        lane[lanes.TABLE], lane[lanes.INTS] = tick.table.ctypes.data, tick.ints.ctypes.data
+        lane[lanes.AUTOPILOT] = person is not None
+        clock[lanes.T], clock[lanes.DT] = station.t, station.params.dt
+        if person is not None:
+            clock[lanes.PERSON_T0], clock[lanes.NEXT_PLAN] = self._person_t0, person.next_plan
+        else:
+            tick.f_person[:] = self._f_person
+        if trial is None:
+            lane[lanes.COUNTER] = lane[lanes.BLOCK] = 0
+        else:
+            lane[lanes.COUNTER] = trial.counter.state.ctypes.data
+            lane[lanes.BLOCK] = self._block.ctypes.data
+            clock[lanes.TRIAL_T0], clock[lanes.DONE_AT] = trial.t0, trial.loops_done_at
+            clock[lanes.FILLED] = self._filled
+        lane[lanes.PERIODS] = max(1, math.ceil((self._last_publish + PUBLISH_PERIOD - now) / DT))
+        return lane
+
+    def _ran_periods(self, periods: int) -> None:
+        station = self.station
+        station.ran_periods(float(self._clock[lanes.T]))
+        self._steps += periods
+        person = self._person
+        if person is not None:
+            assert station.tick is not None
+            self._last_input = (person.hand, station.tick.f_person)
+        else:
+            self._last_input = (station.state.x, self._f_person)
+        trial = self._trial if self._trial_status == "running" else None
+        if trial is not None:
+            trial.counted(periods)
+            self._filled = int(self._clock[lanes.FILLED])
+            self._rows_stepped(trial)
+
     def _step(self) -> None:
         """One control period."""
         station = self.station
@@ -404,6 +495,11 @@ class Session:
         if trial is None:
             return
         self._filled += 1
+        self._rows_stepped(trial)
+
+    def _rows_stepped(self, trial: Trial) -> None:
+        """After the periods whose rows fill the block up to `_filled`: the trial's end, or the
+        full block to the recorder."""
         if trial.done:
             self._end_trial("completed")
         elif self._filled == FLUSH_STEPS:
@@ -501,6 +597,39 @@ class Session:
         )
         if self._on_publish is not None:
             self._on_publish(self._snapshot)
+
+
+class _SessionLock:
+    """A session's lock, which knows whether a thread waits for it (`waiting`): a batch of
+    periods holds it throughout, sleeps included, so the loop thread, on a core of its own or
+    above the waiting thread's priority on a shared one, would take it again at once after each
+    batch; it leaves a waiting command the next period instead (`Session.begin_periods`)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._waiters: list[None] = []
+        """One entry per thread in `__enter__` (list.append and pop: atomic under the GIL)."""
+
+    @property
+    def waiting(self) -> bool:
+        return bool(self._waiters)
+
+    def __enter__(self) -> None:
+        self._waiters.append(None)
+        try:
+            self._lock.acquire()
+        finally:
+            self._waiters.pop()
+
+    def __exit__(self, *exc_info: object) -> None:
+        self._lock.release()
+
+    def acquire(self, blocking: bool = True) -> bool:
+        """Take the lock (`blocking`: wait for it), not counted as waiting."""
+        return self._lock.acquire(blocking)
+
+    def release(self) -> None:
+        self._lock.release()
 
 
 def _disagreement(v_h: list[float], v_s: list[float]) -> float | None:

@@ -1,9 +1,10 @@
 """The loop's statistics of one session: overruns, dropped periods, the real-time factor over a
 window, and a histogram of step lateness with its median, 99th percentile and peak.
 
-The loop thread is the only writer (`step`, `drop`, `update`); any thread may ask for a restart
-(`restart`), which the loop thread carries out at its next `update`, so the figures are never
-zeroed under its feet. See docs/soak.md ("The loop's lateness statistics") for how they are read.
+The loop thread is the only writer (`step`, `drop`, `update`, and `count_step` inside a batch of
+compiled periods, app.live.periods); any thread may ask for a restart (`restart`), which the loop
+thread carries out at its next `update`, so the figures are never zeroed under its feet. See
+docs/soak.md ("The loop's lateness statistics") for how they are read.
 """
 
 from __future__ import annotations
@@ -16,6 +17,21 @@ LATE_BIN = 1e-4
 LATE_BINS = 1000
 """The lateness histogram: LATE_BINS bins of LATE_BIN s (0 to 100 ms) and one overflow bin."""
 _BINS_PER_S = 1.0 / LATE_BIN
+OVERRUNS, WINDOW_STEPS, WINDOW_LATE_MAX, BOOK = range(4)
+"""A `LoopStats`'s counts of every step (`LoopStats.book`): steps more than a period late,
+steps and the largest lateness (s) of the window."""
+
+
+def count_step(hist: np.ndarray, book: np.ndarray, late: float, dt: float) -> None:
+    """A step that started `late` s after its deadline, in a loop of period `dt` (s), counted in
+    `hist` and `book` (a `LoopStats`'s); plain enough for numba (app.live.periods compiles it)
+    and allocates nothing."""
+    if late > dt:
+        book[OVERRUNS] += 1.0
+    if late > book[WINDOW_LATE_MAX]:
+        book[WINDOW_LATE_MAX] = late
+    hist[min(int(late * _BINS_PER_S), LATE_BINS)] += 1
+    book[WINDOW_STEPS] += 1.0
 
 
 class LoopStats:
@@ -29,26 +45,25 @@ class LoopStats:
 
     def __init__(self, dt: float, start: float) -> None:
         self.dt = dt
-        self.overruns = 0
+        self.book = np.zeros(BOOK)
+        """OVERRUNS, WINDOW_STEPS, WINDOW_LATE_MAX (`count_step`)."""
         self.dropped = 0
         self.rtf = 1.0
         self.late_max = 0.0
         self.late_p50 = self.late_p99 = self.late_peak = 0.0
-        self._hist = np.zeros(LATE_BINS + 1, dtype=np.int64)
+        self.hist = np.zeros(LATE_BINS + 1, dtype=np.int64)
         """Steps by step-start lateness (LATE_BIN s bins, the last one >= LATE_BINS bins)."""
         self._restart = False
         self._window_start = start
-        self._window_steps = 0
-        self._window_late_max = 0.0
+
+    @property
+    def overruns(self) -> int:
+        """Steps started more than a period late, since the start or the last restart."""
+        return int(self.book[OVERRUNS])
 
     def step(self, late: float) -> None:
         """A step that started `late` s after its deadline (loop thread; allocates nothing)."""
-        if late > self.dt:
-            self.overruns += 1
-        if late > self._window_late_max:
-            self._window_late_max = late
-        self._hist[min(int(late * _BINS_PER_S), LATE_BINS)] += 1
-        self._window_steps += 1
+        count_step(self.hist, self.book, late, self.dt)
 
     def drop(self, periods: int) -> None:
         """The loop gave up `periods` periods (loop thread)."""
@@ -64,20 +79,22 @@ class LoopStats:
         thread, after a burst of steps: not every step)."""
         if self._restart:
             self._restart = False
-            self._hist[:] = 0
-            self.overruns = self.dropped = 0
+            self.hist[:] = 0
+            self.book[OVERRUNS] = self.dropped = 0
             self.late_p50 = self.late_p99 = self.late_peak = 0.0
             self._open_window(now)
         if now - self._window_start < RTF_WINDOW:
             return
-        self.rtf = self._window_steps * self.dt / (now - self._window_start)
-        self.late_max = self._window_late_max
-        counts = np.cumsum(self._hist)
+        book = self.book
+        self.rtf = book[WINDOW_STEPS] * self.dt / (now - self._window_start)
+        self.late_max = book[WINDOW_LATE_MAX]
+        counts = np.cumsum(self.hist)
         if counts[-1]:
             p50, p99 = np.searchsorted(counts, (0.5 * counts[-1], 0.99 * counts[-1]))
             self.late_p50, self.late_p99 = (p50 + 1) * LATE_BIN, (p99 + 1) * LATE_BIN
-        self.late_peak = max(self.late_peak, self._window_late_max)
+        self.late_peak = max(self.late_peak, book[WINDOW_LATE_MAX])
         self._open_window(now)
 
     def _open_window(self, now: float) -> None:
-        self._window_start, self._window_steps, self._window_late_max = now, 0, 0.0
+        self._window_start = now
+        self.book[WINDOW_STEPS] = self.book[WINDOW_LATE_MAX] = 0.0

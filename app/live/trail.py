@@ -7,6 +7,20 @@ import numpy as np
 TRAIL_PERIOD_STEPS = 20
 TRAIL_LENGTH = 500
 """The trail: the EE position every TRAIL_PERIOD_STEPS steps (50 Hz), the last 10 s."""
+STEPS, NEXT, COUNT, RING = range(4)
+"""A `Trail`'s ring (`Trail.ring`): the steps seen, the next point's index, the points kept."""
+
+
+def keep(points: np.ndarray, ring: np.ndarray, x: np.ndarray, every: int) -> None:
+    """One control step at EE position `x` (m, (3,)) into the ring of `points` ((N, 3))
+    described by `ring` (a `Trail`'s), kept every `every` steps; plain enough for numba
+    (app.live.periods compiles it) and allocates nothing."""
+    ring[STEPS] += 1
+    if ring[STEPS] % every:
+        return
+    points[ring[NEXT]] = x
+    ring[NEXT] = (ring[NEXT] + 1) % len(points)
+    ring[COUNT] = min(ring[COUNT] + 1, len(points))
 
 
 class Trail:
@@ -15,30 +29,27 @@ class Trail:
     def __init__(
         self, x0: np.ndarray, length: int = TRAIL_LENGTH, every: int = TRAIL_PERIOD_STEPS
     ) -> None:
-        self._points = np.repeat(np.asarray(x0, dtype=float)[None, :], length, axis=0)
-        self._every = every
-        self._steps = 0
-        self._next = 0
-        self._count = 1
+        self.buffer = np.repeat(np.asarray(x0, dtype=float)[None, :], length, axis=0)
+        """The kept positions, a ring buffer (`ring` says where it starts)."""
+        self.every = every
+        self.ring = np.zeros(RING, dtype=np.int64)
+        """STEPS, NEXT, COUNT (`keep`)."""
+        self.ring[COUNT] = 1
 
     def step(self, x: np.ndarray) -> None:
         """One control step at EE position `x` (m, (3,)); kept every `every` steps. Copies into
         the buffer: allocates nothing."""
-        self._steps += 1
-        if self._steps % self._every:
-            return
-        self._points[self._next] = x
-        self._next = (self._next + 1) % len(self._points)
-        self._count = min(self._count + 1, len(self._points))
+        keep(self.buffer, self.ring, x, self.every)
 
     def reset(self, x: np.ndarray) -> None:
         """Every kept position to `x` (m): the robot was sent home."""
-        self._points[:] = x
+        self.buffer[:] = x
 
     def points(self) -> np.ndarray:
         """A copy of the kept positions, (N, 3) m, oldest first (two slices of the ring, not an
         index array: a publish, 66 a second per session, copies it)."""
-        start = self._next - self._count
+        points, end = self.buffer, int(self.ring[NEXT])
+        start = end - int(self.ring[COUNT])
         if start >= 0:
-            return self._points[start : self._next].copy()
-        return np.concatenate((self._points[start:], self._points[: self._next]))
+            return points[start:end].copy()
+        return np.concatenate((points[start:], points[:end]))

@@ -314,6 +314,12 @@ def hand_and_push(t, x, xd, constants, state, moves, noise, hand, force):
         force[i] = held * push[i] + y
 
 
+def plan_is_due(t: float, next_plan: float, state: np.ndarray) -> bool:
+    """Whether a person of `state` whose next plan is at `next_plan` (s) needs Python at time t
+    (s) (`Person.plan_due`); plain enough for numba (app.live.periods compiles it)."""
+    return t >= next_plan or state[NOISE_K] == _NOISE_BLOCK or state[K] == 0
+
+
 @njit("b1(f8, f8[:], f8[:], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], "
       "f8[::1])", cache=True)  # fmt: skip
 def person_step(t, x, xd, constants, state, seen, moves, noise, hand, force):
@@ -454,8 +460,12 @@ class Person:
 
         leaves the person exactly as `force(t, x, xd)` would, with the same force (in `force`,
         N, (3,)) and `hand`."""
-        state = self._state
-        return bool(t >= self._next_plan or state[NOISE_K] == _NOISE_BLOCK or state[K] == 0)
+        return bool(plan_is_due(t, self._next_plan, self._state))
+
+    @property
+    def next_plan(self) -> float:
+        """The time (s) of the person's next plan (`plan_due`)."""
+        return self._next_plan
 
     def compiled_step_args(self) -> tuple[np.ndarray, ...]:
         """The arguments of `person_step` after (t, x, xd) and before `force`: (constants,

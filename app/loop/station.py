@@ -204,12 +204,18 @@ class Station:
         if self.tick is None:
             self.state = state
 
-    def _ran(self, ok: bool) -> None:
-        """After a compiled period: the safety state, the clock."""
+    def ran_periods(self, t: float) -> None:
+        """After compiled periods stepped outside the station (app.live.periods): the clock at
+        `t` (s) and the last period's safety state and follow-ups (`Tick.finish`)."""
+        assert self.tick is not None
+        self._ran(self.tick.finish(), t)
+
+    def _ran(self, ok: bool, t: float | None = None) -> None:
+        """After a compiled period: the safety state, the clock (one period on, or `t`)."""
         state = self.state
         if not ok or not state.safety_ok:
             state.safety_ok, state.safety_message = ok, self.robot.reflex.message
-        self.t += self.params.dt
+        self.t = self.t + self.params.dt if t is None else t
         self._stepped = True
 
     def _step(self, f_person: np.ndarray) -> Command:

@@ -1,6 +1,6 @@
 """One control period of a `Station` on the simulated FR3, compiled: the person's force, the
 robot's sensing, the law, the Cartesian interface, the plant's step and the sample row, in one
-numba call (`_tick`).
+numba call (`step_period`).
 
 Per period, in the order of `Station.step` and `Trial.step`:
 
@@ -94,45 +94,46 @@ def _i8_at(typingctx, address):
 
 
 # called with the address only (numba passes the typing context)
-_f8_pointer: Any = _f8_at
-_i8_pointer: Any = _i8_at
+f8_pointer: Any = _f8_at
+i8_pointer: Any = _i8_at
 
 
 @njit(cache=True)
-def _1(table, slot):
-    return carray(_f8_pointer(table[slot, ADDRESS]), (table[slot, SHAPE],))
+def a1(table, slot):
+    """The 1-D array of `table`'s `slot` (a2, a3: 2-D, 3-D), in a kernel."""
+    return carray(f8_pointer(table[slot, ADDRESS]), (table[slot, SHAPE],))
 
 
 @njit(cache=True)
-def _2(table, slot):
-    return carray(_f8_pointer(table[slot, ADDRESS]), (table[slot, SHAPE], table[slot, SHAPE + 1]))
+def a2(table, slot):
+    return carray(f8_pointer(table[slot, ADDRESS]), (table[slot, SHAPE], table[slot, SHAPE + 1]))
 
 
 @njit(cache=True)
-def _3(table, slot):
+def a3(table, slot):
     shape = (table[slot, SHAPE], table[slot, SHAPE + 1], table[slot, SHAPE + 2])
-    return carray(_f8_pointer(table[slot, ADDRESS]), shape)
+    return carray(f8_pointer(table[slot, ADDRESS]), shape)
 
 
 def _kernel(salt: int):
-    """`_tick`, keyed on the kernels it compiles in (robot/kernels.py)."""
+    """`step_period`, keyed on the kernels it compiles in (robot/kernels.py)."""
 
     def tick(table, ints, row):
         """One period (the module docstring's steps) on the arrays of `table`, with `ints`
         (MODEL to RECORD in, SAFETY_OK to INVALID out); the row into `row` if RECORD."""
         assert salt
-        inputs, x, xd, f = _1(table, INPUTS), _1(table, X), _1(table, XD), _1(table, F)
+        inputs, x, xd, f = a1(table, INPUTS), a1(table, X), a1(table, XD), a1(table, F)
         f_person, handle = inputs[F_PERSON : F_PERSON + 3], inputs[HANDLE : HANDLE + 3]
-        reflex = _1(table, REFLEX)
+        reflex = a1(table, REFLEX)
         ints[LOOP_DONE] = 0
         if ints[SOURCE] == PERSON:
-            hand = _1(table, HAND)
+            hand = a1(table, HAND)
             ints[LOOP_DONE] = person_step(
-                inputs[T_PERSON], x, xd, _1(table, PERSON_CONSTANTS), _1(table, PERSON_STATE),
-                _2(table, SEEN), _2(table, MOVES), _2(table, PERSON_NOISE), hand, f_person,
+                inputs[T_PERSON], x, xd, a1(table, PERSON_CONSTANTS), a1(table, PERSON_STATE),
+                a2(table, SEEN), a2(table, MOVES), a2(table, PERSON_NOISE), hand, f_person,
             )  # fmt: skip
             handle[:] = hand
-        applied = _1(table, PERSON_FORCE)
+        applied = a1(table, PERSON_FORCE)
         finite = True
         for i in range(3):
             finite = finite and np.isfinite(f_person[i])
@@ -145,41 +146,41 @@ def _kernel(salt: int):
                 reflex[OK], reflex[CAUSE] = 0.0, NAMED
                 ints[NONFINITE] = 1
         ok = simulated.sense(
-            _1(table, QPOS), _1(table, QVEL), _3(table, CHAIN_ROTATION),
-            _2(table, CHAIN_TRANSLATION), x, _2(table, SENSE_ROTATION),
-            _2(table, SENSE_JACOBIAN), xd, _1(table, Q), _1(table, QD), applied,
-            _1(table, FILTERED), _1(table, BIAS), _1(table, SENSOR_CONSTANTS), _2(table, WALK),
-            _2(table, NOISE), carray(_i8_pointer(table[CURSORS, ADDRESS]), (2,)),
-            _1(table, DRIFT), f, _1(table, REFLEX_LIMITS), reflex,
+            a1(table, QPOS), a1(table, QVEL), a3(table, CHAIN_ROTATION),
+            a2(table, CHAIN_TRANSLATION), x, a2(table, SENSE_ROTATION),
+            a2(table, SENSE_JACOBIAN), xd, a1(table, Q), a1(table, QD), applied,
+            a1(table, FILTERED), a1(table, BIAS), a1(table, SENSOR_CONSTANTS), a2(table, WALK),
+            a2(table, NOISE), carray(i8_pointer(table[CURSORS, ADDRESS]), (2,)),
+            a1(table, DRIFT), f, a1(table, REFLEX_LIMITS), reflex,
         )  # fmt: skip
         ints[SAFETY_OK] = ok
-        last_x, values = _1(table, LAST_X), _1(table, VALUES)
+        last_x, values = a1(table, LAST_X), a1(table, VALUES)
         if ok:
             last_x[:] = x
-            compiled._step(last_x, f, _1(table, LAW_CONSTANTS), _1(table, LAW_STATE),
+            compiled._step(last_x, f, a1(table, LAW_CONSTANTS), a1(table, LAW_STATE),
                            ints[MODE], values)  # fmt: skip
         else:
-            compiled._step(last_x, np.zeros(3), _1(table, LAW_CONSTANTS), _1(table, LAW_STATE),
+            compiled._step(last_x, np.zeros(3), a1(table, LAW_CONSTANTS), a1(table, LAW_STATE),
                            ints[MODE], values)  # fmt: skip
         ints[INVALID] = simulated.command(
-            values[V_S : V_S + 3], reflex, _3(table, CHAIN_ROTATION),
-            _2(table, CHAIN_TRANSLATION), _1(table, POSITION), _2(table, ROTATION),
-            _2(table, JACOBIAN), _2(table, REFERENCE), _2(table, SCRATCH), _1(table, ERROR),
-            _1(table, LIMITS), _1(table, GAINS), _2(table, BOUNDS), _2(table, INTERFACE_STATE),
-            _1(table, Q_TARGET), _1(table, QD_TARGET), _2(table, FACTOR), _1(table, TWIST),
-            inputs[PERIOD], ints[MODEL], ints[DATA], _1(table, CTRL), _1(table, LEAD), applied,
-            _1(table, SITE), _1(table, COM), _1(table, XFRC),
+            values[V_S : V_S + 3], reflex, a3(table, CHAIN_ROTATION),
+            a2(table, CHAIN_TRANSLATION), a1(table, POSITION), a2(table, ROTATION),
+            a2(table, JACOBIAN), a2(table, REFERENCE), a2(table, SCRATCH), a1(table, ERROR),
+            a1(table, LIMITS), a1(table, GAINS), a2(table, BOUNDS), a2(table, INTERFACE_STATE),
+            a1(table, Q_TARGET), a1(table, QD_TARGET), a2(table, FACTOR), a1(table, TWIST),
+            inputs[PERIOD], ints[MODEL], ints[DATA], a1(table, CTRL), a1(table, LEAD), applied,
+            a1(table, SITE), a1(table, COM), a1(table, XFRC),
         )  # fmt: skip
         if ints[RECORD]:
-            compiled.write_row(row, inputs[T_ROW], x, handle, f, f_person, values, _1(table, Q),
+            compiled.write_row(row, inputs[T_ROW], x, handle, f, f_person, values, a1(table, Q),
                                ok)  # fmt: skip
 
     return njit("void(i8[:, ::1], i8[::1], f8[::1])", cache=True)(tick)
 
 
-_tick = _kernel(sources_digest("app.loop.compiled", "app.loop.person", "robot.robot",
-                               "robot.kinematics", "robot.sensor", "robot.safety",
-                               "robot.interface", "robot.plant"))  # fmt: skip
+step_period = _kernel(sources_digest("app.loop.compiled", "app.loop.person", "robot.robot",
+                                     "robot.kinematics", "robot.sensor", "robot.safety",
+                                     "robot.interface", "robot.plant"))  # fmt: skip
 
 
 def compiles(robot: object, law: object) -> bool:
@@ -255,7 +256,15 @@ class Tick:
         ints[SOURCE] = source
         ints[RECORD] = row is not None
         self.robot.plant.sensor.prepare()
-        _tick(self.table, ints, self._scratch_row if row is None else row)
+        step_period(self.table, ints, self._scratch_row if row is None else row)
+        return self.finish()
+
+    def finish(self) -> bool:
+        """What follows the kernel in Python, after `given`'s or `person_step`'s or after
+        periods stepped by app.live.periods (whose last sets the flags): the reflex's message
+        for a non-finite force, the person's accommodation after a loop; returns whether the
+        reflex is ok."""
+        ints = self.ints
         if ints[NONFINITE]:
             f = self.inputs[F_PERSON : F_PERSON + 3]
             self.robot.reflex.message = f"non-finite person force {np.array2string(f)}"

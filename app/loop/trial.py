@@ -24,19 +24,35 @@ LOOP_MARGIN = 1e-3
 loops from the recorded positions, see all of them complete."""
 
 
+LOOPS, S, COUNTER = range(3)
+"""A `LoopCounter`'s state (`LoopCounter.state`): the loops so far, the last s_near."""
+
+
+def count_loops(state: np.ndarray, s_near: float) -> float:
+    """The loops of `state` (a `LoopCounter`'s) after a step to `s_near`; plain enough for numba
+    (app.live.periods compiles it)."""
+    ds = s_near - state[S]
+    state[LOOPS] += ds - round(ds)
+    state[S] = s_near
+    return state[LOOPS]
+
+
 class LoopCounter:
     """Unwrapped progress along a closed path, in loops, from successive s_near (one per step:
     a step moves far less than half a loop)."""
 
     def __init__(self, s_start: float = 0.0) -> None:
-        self.loops = 0.0
-        self._s = s_start
+        self.state = np.zeros(COUNTER)
+        """LOOPS, S (`count_loops`)."""
+        self.state[S] = s_start
+
+    @property
+    def loops(self) -> float:
+        """Loops travelled (unwrapped, may be negative)."""
+        return float(self.state[LOOPS])
 
     def update(self, s_near: float) -> float:
-        ds = s_near - self._s
-        self.loops += ds - round(ds)
-        self._s = s_near
-        return self.loops
+        return float(count_loops(self.state, s_near))
 
 
 class Trial:
@@ -71,6 +87,17 @@ class Trial:
         self._count()
         return f
 
+    @property
+    def loops_done_at(self) -> float:
+        """The progress (loops) at which the trial is done."""
+        return self.loops + LOOP_MARGIN
+
+    def counted(self, periods: int) -> None:
+        """`periods` more periods stepped, their progress already in `counter` (by `step`, or
+        by app.live.periods, which steps many in one compiled call)."""
+        self.steps += periods
+        self.done = self.counter.loops >= self.loops_done_at
+
     def _count(self) -> None:
-        self.steps += 1
-        self.done = self.counter.update(self.station.s_near) >= self.loops + LOOP_MARGIN
+        self.counter.update(self.station.s_near)
+        self.counted(1)

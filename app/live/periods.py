@@ -1,0 +1,209 @@
+"""Many control periods of a loop's sessions in one compiled call (`run`): the loop thread's sleep
+to each deadline, each session's lateness and its compiled period (app.loop.tick.step_period)
+with the bookkeeping a `Session.tick` does around it, until one of them needs Python.
+
+Why: between two periods stepped from Python, the interpreter's own work (the scheduler's
+loop, the sleep's call, the session's, trial's, station's and tick's layers) costs its time and
+evicts the kernel's data from the caches; a loop thread that stays in compiled code from one
+period to the next costs a third less CPU a period (docs/live.md, "Many periods in one compiled
+call"). The GIL is released for the whole call.
+
+A session offers its next periods as a lane (app.live.lanes) when each of them would be its
+compiled period, autopilot or idle (`Session.begin_periods`); the scheduler (app.live.scheduler)
+runs the lanes of all its members together or, if one has none, every member period by period
+in Python. `run` stops before a period that needs Python (a person's plan due, the sensor's next
+draws) and after one whose follow-up does (a row block full, the trial's loops done, the reflex
+tripped, a non-finite force, a loop of the person done), when a lateness passes `max_lag` or
+two periods' starts are more than `stall_bound` apart, and after the fewest PERIODS of a lane.
+Per period and lane, in the order of `Session.tick`: the lateness into the session's
+`LoopStats` (`count_step`), the inputs of `Tick.person_step` or `Tick.given`, the compiled
+period, the clock, the row's place and the trial's loop counter (`count_loops`), the trail
+(`keep`).
+
+Every address stays valid while the session holds the lock that `begin_periods` took: its
+arrays are its own for its life, filled in place.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from llvmlite import ir
+from numba import carray, njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from app.live import lanes as L
+from app.live.stats import BOOK, LATE_BINS, count_step
+from app.live.trail import RING, keep
+from app.loop.person import plan_is_due
+from app.loop.tick import (
+    ADDRESS,
+    CURSORS,
+    GIVEN,
+    INPUTS,
+    INTS,
+    LOOP_DONE,
+    NONFINITE,
+    PERSON,
+    PERSON_STATE,
+    RECORD,
+    S_NEAR,
+    SAFETY_OK,
+    SENSOR_CONSTANTS,
+    SLOTS,
+    SOURCE,
+    T_PERSON,
+    T_ROW,
+    VALUES,
+    X,
+    a1,
+    f8_pointer,
+    i8_pointer,
+    step_period,
+)
+from app.loop.trial import COUNTER, count_loops
+from robot.kernels import sources_digest
+from robot.sensor import noise_due, walk_due
+
+
+def _types() -> tuple[Any, Any, Any]:
+    """int32, int64 and struct timespec in LLVM's types."""
+    i32, i64 = ir.IntType(32), ir.IntType(64)
+    return i32, i64, ir.LiteralStructType([i64, i64])
+
+
+@intrinsic
+def _now_ns(typingctx):
+    """clock_gettime(CLOCK_MONOTONIC), ns: `time.perf_counter`'s clock."""
+
+    def codegen(context, builder, signature, args):
+        i32, i64, timespec = _types()
+        clock_gettime = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(i32, [i32, timespec.as_pointer()]), "clock_gettime"
+        )
+        ts = cgutils.alloca_once(builder, timespec)
+        builder.call(clock_gettime, [ir.Constant(i32, 1), ts])
+        zero = ir.Constant(i32, 0)
+        seconds = builder.load(builder.gep(ts, [zero, zero]))
+        nanoseconds = builder.load(builder.gep(ts, [zero, ir.Constant(i32, 1)]))
+        return builder.add(builder.mul(seconds, ir.Constant(i64, 10**9)), nanoseconds)
+
+    return types.int64(), codegen
+
+
+@intrinsic
+def _sleep_until_ns(typingctx, deadline):
+    """clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME) to `deadline` (ns)."""
+
+    def codegen(context, builder, signature, args):
+        i32, i64, timespec = _types()
+        pointer = timespec.as_pointer()
+        clock_nanosleep = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(i32, [i32, i32, pointer, pointer]), "clock_nanosleep"
+        )
+        ts = cgutils.alloca_once(builder, timespec)
+        zero, billion = ir.Constant(i32, 0), ir.Constant(i64, 10**9)
+        builder.store(builder.sdiv(args[0], billion), builder.gep(ts, [zero, zero]))
+        builder.store(builder.srem(args[0], billion), builder.gep(ts, [zero, ir.Constant(i32, 1)]))
+        one = ir.Constant(i32, 1)  # CLOCK_MONOTONIC, TIMER_ABSTIME
+        return builder.call(clock_nanosleep, [one, one, ts, ir.Constant(pointer, None)])
+
+    return types.int32(types.int64), codegen
+
+
+# called without the typing context (numba passes it)
+now_ns: Any = _now_ns
+sleep_until_ns: Any = _sleep_until_ns
+
+
+_count_step = njit(cache=True)(count_step)
+_keep = njit(cache=True)(keep)
+_count_loops = njit(cache=True)(count_loops)
+_plan_is_due = njit(cache=True)(plan_is_due)
+_walk_due = njit(cache=True)(walk_due)
+_noise_due = njit(cache=True)(noise_due)
+
+
+def _kernel(salt: int):
+    """`run`, keyed on the kernels it compiles in (robot/kernels.py)."""
+
+    def run(lanes, deadline, dt, max_lag, stall_bound, previous, turn, out):
+        """Periods of every lane in `lanes` from `deadline` (s, `time.perf_counter`'s clock) on,
+        the last period's start `previous` (s) and the lane that went first in it `turn`;
+        returns how many ran, the next deadline, the last start and turn in `out`."""
+        assert salt
+        count = lanes.shape[0]
+        ran = 0
+        for _ in range(lanes[:, L.PERIODS].min()):
+            stop = False  # does a lane's next period need Python first?
+            for i in range(count):
+                lane = lanes[i]
+                table = carray(i8_pointer(lane[L.TABLE]), (SLOTS, 4))
+                clock = carray(f8_pointer(lane[L.CLOCK]), (L.CLOCK_FIELDS,))
+                if lane[L.AUTOPILOT] and _plan_is_due(
+                    clock[L.T] - clock[L.PERSON_T0], clock[L.NEXT_PLAN], a1(table, PERSON_STATE)
+                ):
+                    stop = True
+                constants = a1(table, SENSOR_CONSTANTS)
+                cursors = carray(i8_pointer(table[CURSORS, ADDRESS]), (2,))
+                stop = stop or _walk_due(constants, cursors) or _noise_due(constants, cursors)
+            if stop:
+                break
+            deadline_ns = np.int64(deadline * 1e9)
+            if now_ns() < deadline_ns:
+                sleep_until_ns(deadline_ns)
+            now = now_ns() * 1e-9
+            if now - previous > stall_bound or now - deadline > max_lag:
+                break  # the scheduler reports the stall, or drops the lag
+            previous = now
+            turn = (turn + 1) % count
+            for k in range(count):  # each lane's period, as `Session.tick`
+                lane = lanes[(turn + k) % count]
+                table = carray(i8_pointer(lane[L.TABLE]), (SLOTS, 4))
+                clock = carray(f8_pointer(lane[L.CLOCK]), (L.CLOCK_FIELDS,))
+                ints = carray(i8_pointer(lane[L.INTS]), (INTS,))
+                late = now_ns() * 1e-9 - deadline
+                _count_step(carray(i8_pointer(lane[L.HIST]), (LATE_BINS + 1,)),
+                            carray(f8_pointer(lane[L.BOOK]), (BOOK,)), late, dt)  # fmt: skip
+                inputs, t, step = a1(table, INPUTS), clock[L.T], clock[L.DT]
+                ints[SOURCE] = PERSON if lane[L.AUTOPILOT] else GIVEN
+                if lane[L.AUTOPILOT]:
+                    inputs[T_PERSON] = t - clock[L.PERSON_T0]
+                record = lane[L.BLOCK] != 0
+                ints[RECORD] = record
+                columns = lane[L.COLUMNS] if record else 0
+                at = lane[L.BLOCK] + 8 * columns * int(clock[L.FILLED])
+                if record:
+                    inputs[T_ROW] = (t + step) - clock[L.TRIAL_T0]
+                step_period(table, ints, carray(f8_pointer(at), (columns,)))
+                clock[L.T] = t + step
+                if record:
+                    clock[L.FILLED] += 1.0
+                    counter = carray(f8_pointer(lane[L.COUNTER]), (COUNTER,))
+                    loops = _count_loops(counter, a1(table, VALUES)[S_NEAR])
+                    stop = stop or loops >= clock[L.DONE_AT]
+                    stop = stop or clock[L.FILLED] == lane[L.BLOCK_ROWS]
+                buffer = carray(f8_pointer(lane[L.BUFFER]), (lane[L.BUFFER_ROWS], 3))
+                _keep(buffer, carray(i8_pointer(lane[L.RING]), (RING,)), a1(table, X),
+                      lane[L.EVERY])  # fmt: skip
+                stop = stop or ints[NONFINITE] != 0 or ints[LOOP_DONE] != 0
+                stop = stop or ints[SAFETY_OK] == 0
+            deadline += dt
+            ran += 1
+            if stop:
+                break
+        out[L.NEXT_DEADLINE], out[L.PREVIOUS], out[L.TURN] = deadline, previous, turn
+        return ran
+
+    return njit("i8(i8[:, ::1], f8, f8, f8, f8, f8, i8, f8[::1])", cache=True, nogil=True)(run)
+
+
+run = _kernel(sources_digest("app.live.lanes", "app.live.stats", "app.live.trail",
+                              "app.loop.trial", "app.loop.tick", "app.loop.compiled",
+                              "app.loop.person", "robot.robot", "robot.kinematics",
+                              "robot.sensor", "robot.safety", "robot.interface",
+                              "robot.plant"))  # fmt: skip
+"""`run(lanes, deadline, dt, max_lag, stall_bound, previous, turn, out) -> periods run`
+(the module docstring)."""
