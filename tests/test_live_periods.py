@@ -11,6 +11,7 @@ import pytest
 from conftest import wait_until
 
 from app.live import lanes, periods
+from app.live import scheduler as scheduler_module
 from app.live import session as session_module
 from app.live.scheduler import LoopScheduler
 from app.live.session import Session
@@ -53,29 +54,33 @@ def _sessions(recorder, monkeypatch, tag):
     return made
 
 
-def _in_batches(sessions, periods_in_all, out):
-    """Step `sessions` for `periods_in_all` periods, in batches wherever they offer lanes."""
+def _in_batches(sessions, periods_in_all, monkeypatch):
+    """Step `sessions` for `periods_in_all` periods as their scheduler does, in batches wherever
+    they offer lanes, back to back (the deadlines long past, no lag too large); returns how many
+    periods ran in batches."""
+    monkeypatch.setattr(scheduler_module, "MAX_LAG", math.inf)
+    scheduler = LoopScheduler(DT)
+    out = np.zeros(lanes.OUT)
     stepped = batched = turn = 0
+    deadline = previous = 0.0
     while stepped < periods_in_all:
-        offered = [s.begin_periods(time.perf_counter()) for s in sessions]
-        ran = 0
-        if all(lane is not None for lane in offered):
-            table = np.stack(offered)
-            table[:, lanes.PERIODS] = min(15, periods_in_all - stepped)
-            # a deadline in the past and no bound: no sleep, the periods back to back
-            ran = periods.run(table, time.perf_counter(), DT, math.inf, math.inf, 0.0, turn, out)
+        for s in sessions:  # the batch ends where the test does
+            s._next_publish = min(s._next_publish, deadline + (periods_in_all - stepped - 1) * DT)
+        ran = scheduler._periods(tuple(sessions), deadline, previous, turn, out)
+        if ran:
             assert out[lanes.TURN] == (turn + ran) % len(sessions), "the first turns each period"
+            deadline, previous = out[lanes.NEXT_DEADLINE], out[lanes.PREVIOUS]
             turn = int(out[lanes.TURN])
-        for s, lane in zip(sessions, offered, strict=True):
-            if lane is not None:
-                s.end_periods(ran)
-        if ran == 0:
+            batched += ran
+        else:
             for s in sessions:
                 s.tick(0.0)
+            deadline += DT
             ran = 1
-        else:
-            batched += ran
         stepped += ran
+        for s in sessions:
+            s.after_burst(time.perf_counter())
+    assert stepped == periods_in_all
     return batched
 
 
@@ -86,14 +91,14 @@ def test_batches_record_what_ticks_record(recorder, monkeypatch):
     for _ in range(count):
         for s in by_tick:
             s.tick(0.0)
-    batched = _in_batches(in_batches, count, np.zeros(lanes.OUT))
+    batched = _in_batches(in_batches, count, monkeypatch)
     assert batched > 0.8 * count, "the plans and the trial's follow-ups are the only breaks"
     for one, other in zip(by_tick, in_batches, strict=True):
         assert one.station.t == other.station.t
         assert np.array_equal(one.station.state.x, other.station.state.x)
         assert np.array_equal(one._trail.points(), other._trail.points())
         assert one._stats.hist.sum() == other._stats.hist.sum() == count
-        assert one.snapshot().trial_status == other.snapshot().trial_status
+        assert one._trial_status == other._trial_status
     assert by_tick[0]._trial_status == in_batches[0]._trial_status == "completed"
     assert recorder.flush()
     ids = [s._trial_id for s in (by_tick[0], in_batches[0])]
@@ -157,7 +162,7 @@ def test_a_member_whose_lane_raises_is_reported_and_the_others_go_on(recorder):
     good = Session("e0", "headless", Robot(), recorder, scheduler=scheduler)
     bad = Session("e1", "headless", Robot(), recorder, scheduler=scheduler)
 
-    def broken(now):
+    def broken(deadline):
         raise RuntimeError("a broken lane")
 
     bad.begin_periods = broken

@@ -11,10 +11,12 @@ call"). The GIL is released for the whole call.
 A session offers its next periods as a lane (app.live.lanes) when each of them would be its
 compiled period, autopilot or idle (`Session.begin_periods`); the scheduler (app.live.scheduler)
 runs the lanes of all its members together or, if one has none, every member period by period
-in Python. `run` stops before a period that needs Python (a person's plan due, the sensor's next
-draws) and after one whose follow-up does (a row block full, the trial's loops done, the reflex
-tripped, a non-finite force, a loop of the person done), when a lateness passes `max_lag` or
-two periods' starts are more than `stall_bound` apart, and after the fewest PERIODS of a lane.
+in Python. `run` stops at a period in which a lane needs Python first (a person's plan due,
+the sensor's next draws), after stepping the other lanes in it, so that the Python step, the
+slowest, waits for no other (it goes last in that period); after a period whose follow-up needs
+Python (a row block full, the trial's loops done, the reflex tripped, a non-finite force, a loop
+of the person done); when a lateness passes `max_lag` or two periods' starts are more than
+`stall_bound` apart; and after the fewest PERIODS of a lane.
 Per period and lane, in the order of `Session.tick`: the lateness into the session's
 `LoopStats` (`count_step`), the inputs of `Tick.person_step` or `Tick.given`, the compiled
 period, the clock, the row's place and the trial's loop counter (`count_loops`), the trail
@@ -129,37 +131,48 @@ _noise_due = njit(cache=True)(noise_due)
 def _kernel(salt: int):
     """`run`, keyed on the kernels it compiles in (robot/kernels.py)."""
 
-    def run(lanes, deadline, dt, max_lag, stall_bound, previous, turn, out):
+    def run(lanes, deadline, dt, max_lag, stall_bound, previous, turn, out, left):
         """Periods of every lane in `lanes` from `deadline` (s, `time.perf_counter`'s clock) on,
         the last period's start `previous` (s) and the lane that went first in it `turn`;
-        returns how many ran, the next deadline, the last start and turn in `out`."""
+        returns how many ran, and in `out` the next deadline, the last start and the turn. A
+        period in which some lanes need Python first, not all, runs the others and ends the
+        call: `left` marks the lanes left to step in it, at the deadline in `out`."""
         assert salt
         count = lanes.shape[0]
         ran = 0
+        left[:] = 0
         for _ in range(lanes[:, L.PERIODS].min()):
-            stop = False  # does a lane's next period need Python first?
-            for i in range(count):
+            waiting = 0
+            for i in range(count):  # does the lane's next period need Python first?
+                left[i] = 0
                 lane = lanes[i]
                 table = carray(i8_pointer(lane[L.TABLE]), (SLOTS, 4))
                 clock = carray(f8_pointer(lane[L.CLOCK]), (L.CLOCK_FIELDS,))
                 if lane[L.AUTOPILOT] and _plan_is_due(
                     clock[L.T] - clock[L.PERSON_T0], clock[L.NEXT_PLAN], a1(table, PERSON_STATE)
                 ):
-                    stop = True
+                    left[i] = 1
                 constants = a1(table, SENSOR_CONSTANTS)
                 cursors = carray(i8_pointer(table[CURSORS, ADDRESS]), (2,))
-                stop = stop or _walk_due(constants, cursors) or _noise_due(constants, cursors)
-            if stop:
+                if _walk_due(constants, cursors) or _noise_due(constants, cursors):
+                    left[i] = 1
+                waiting += left[i]
+            if waiting == count:
+                left[:] = 0
                 break
             deadline_ns = np.int64(deadline * 1e9)
             if now_ns() < deadline_ns:
                 sleep_until_ns(deadline_ns)
             now = now_ns() * 1e-9
             if now - previous > stall_bound or now - deadline > max_lag:
+                left[:] = 0
                 break  # the scheduler reports the stall, or drops the lag
             previous = now
             turn = (turn + 1) % count
+            stop = False
             for k in range(count):  # each lane's period, as `Session.tick`
+                if left[(turn + k) % count]:
+                    continue
                 lane = lanes[(turn + k) % count]
                 table = carray(i8_pointer(lane[L.TABLE]), (SLOTS, 4))
                 clock = carray(f8_pointer(lane[L.CLOCK]), (L.CLOCK_FIELDS,))
@@ -190,14 +203,17 @@ def _kernel(salt: int):
                       lane[L.EVERY])  # fmt: skip
                 stop = stop or ints[NONFINITE] != 0 or ints[LOOP_DONE] != 0
                 stop = stop or ints[SAFETY_OK] == 0
-            deadline += dt
             ran += 1
+            if waiting:
+                break  # the lanes left step in this period, after the others
+            deadline += dt
             if stop:
                 break
         out[L.NEXT_DEADLINE], out[L.PREVIOUS], out[L.TURN] = deadline, previous, turn
         return ran
 
-    return njit("i8(i8[:, ::1], f8, f8, f8, f8, f8, i8, f8[::1])", cache=True, nogil=True)(run)
+    signature = "i8(i8[:, ::1], f8, f8, f8, f8, f8, i8, f8[::1], i8[::1])"
+    return njit(signature, cache=True, nogil=True)(run)
 
 
 run = _kernel(sources_digest("app.live.lanes", "app.live.stats", "app.live.trail",
@@ -205,5 +221,5 @@ run = _kernel(sources_digest("app.live.lanes", "app.live.stats", "app.live.trail
                               "app.loop.person", "robot.robot", "robot.kinematics",
                               "robot.sensor", "robot.safety", "robot.interface",
                               "robot.plant"))  # fmt: skip
-"""`run(lanes, deadline, dt, max_lag, stall_bound, previous, turn, out) -> periods run`
+"""`run(lanes, deadline, dt, max_lag, stall_bound, previous, turn, out, left) -> periods run`
 (the module docstring)."""

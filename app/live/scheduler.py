@@ -63,10 +63,10 @@ class Periodic(Protocol):
         """Work that is not every step (statistics, the snapshot), after a burst of steps that
         ended at wall time `now` (s, `time.perf_counter`)."""
 
-    def begin_periods(self, now: float) -> np.ndarray | None:
-        """The member's next periods as a lane (app.live.lanes) for app.live.periods's `run`,
-        the member kept from any other change until `end_periods`; None if its next period
-        needs `tick`. `now`: wall time (s)."""
+    def begin_periods(self, deadline: float) -> np.ndarray | None:
+        """The member's next periods, the first due at `deadline` (s, wall time), as a lane
+        (app.live.lanes) for app.live.periods's `run`, the member kept from any other change
+        until `end_periods`; None if its next period needs `tick`."""
 
     def end_periods(self, periods: int) -> None:
         """After `run` stepped `periods` periods of the lane `begin_periods` gave (0: none)."""
@@ -152,7 +152,7 @@ class LoopScheduler:
                 continue
             now = clock()
             if now < deadline:
-                ran = self._periods(members, now, deadline, previous, turn, out)
+                ran = self._periods(members, deadline, previous, turn, out)
                 if ran:
                     deadline, previous, turn = out[NEXT_DEADLINE], out[PREVIOUS], int(out[TURN])
                     now = clock()
@@ -184,9 +184,7 @@ class LoopScheduler:
                     try:
                         member.tick(clock() - deadline)
                     except Exception as error:  # any: the loop outlives it, its robot stops
-                        if self._on_fault is None:
-                            raise
-                        self._fault(f"a loop step raised {type(error).__name__}: {error}", member)
+                        self._step_failed(error, member)
                 deadline += dt
                 now = clock()
             for member in members:
@@ -195,22 +193,24 @@ class LoopScheduler:
     def _periods(
         self,
         members: tuple[Periodic, ...],
-        now: float,
         deadline: float,
         previous: float,
         turn: int,
         out: np.ndarray,
     ) -> int:
         """The periods from `deadline` on in one compiled call, if every member offers a lane:
-        how many ran (0 if one did not, or the first period needs Python), `run`'s report in
-        `out`. A member whose `begin_periods` or `end_periods` raises is reported to `on_fault`
-        (without it, the error ends the loop thread) and its periods are stepped by `tick`."""
+        how many ran (0 if one did not, or the first period needs Python for all), `run`'s
+        report in `out` (the next deadline: after the last period, which the members `run` left
+        in it complete here, by `tick`). A member whose `begin_periods`, `end_periods` or
+        `tick` raises is reported to `on_fault` (without it, the error ends the loop thread)
+        and its periods are stepped by `tick`."""
         begun: list[Periodic] = []
         lanes = []
+        left = np.zeros(len(members), dtype=np.int64)
         ran = 0
         try:
             for member in members:
-                lane = self._begin(member, now)
+                lane = self._begin(member, deadline)
                 if lane is None:
                     break
                 begun.append(member)
@@ -219,24 +219,34 @@ class LoopScheduler:
                 from app.live.periods import run  # loaded by the members' first lanes' makers
 
                 ran = run(np.stack(lanes), deadline, self.dt, MAX_LAG, self._stall_bound,
-                          previous, turn, out)  # fmt: skip
+                          previous, turn, out, left)  # fmt: skip
         finally:
-            for member in begun:
+            for member, skipped in zip(begun, left, strict=False):
                 try:
-                    member.end_periods(ran if len(begun) == len(members) else 0)
+                    member.end_periods(ran - int(skipped))
                 except Exception as error:  # any: the loop outlives it, its robot stops
-                    if self._on_fault is None:
-                        raise
-                    self._fault(f"a loop step raised {type(error).__name__}: {error}", member)
+                    self._step_failed(error, member)
+        if ran and left.any():
+            period_deadline = out[NEXT_DEADLINE]
+            for member, skipped in zip(members, left, strict=True):
+                if skipped:
+                    try:
+                        member.tick(time.perf_counter() - period_deadline)
+                    except Exception as error:  # any: as in the period-by-period loop
+                        self._step_failed(error, member)
+            out[NEXT_DEADLINE] = period_deadline + self.dt
         return ran
 
-    def _begin(self, member: Periodic, now: float) -> np.ndarray | None:
+    def _step_failed(self, error: Exception, member: Periodic) -> None:
+        if self._on_fault is None:
+            raise error
+        self._fault(f"a loop step raised {type(error).__name__}: {error}", member)
+
+    def _begin(self, member: Periodic, deadline: float) -> np.ndarray | None:
         try:
-            return member.begin_periods(now)
+            return member.begin_periods(deadline)
         except Exception as error:  # any: as a step that raises
-            if self._on_fault is None:
-                raise
-            self._fault(f"a loop step raised {type(error).__name__}: {error}", member)
+            self._step_failed(error, member)
             return None
 
     def _fault(self, reason: str, member: Periodic | None) -> None:

@@ -37,6 +37,7 @@ SQLite.
 
 from __future__ import annotations
 
+import itertools
 import math
 import secrets
 import threading
@@ -67,9 +68,16 @@ from robot.seam import Arm
 
 KINDS = ("viewer", "headless")
 FLUSH_STEPS = 100
-"""Rows handed to the recorder at a time (0.1 s at 1 kHz)."""
+"""Rows handed to the recorder at a time (0.1 s at 1 kHz), or a few more: the rows of a batch of
+periods (app.live.periods) go on in the block, which holds twice as many, until the batch ends."""
 PUBLISH_PERIOD = 0.015
 """Wall time (s) between two snapshots."""
+PUBLISH_PHASES = (0.0, 0.5)
+"""The times in PUBLISH_PERIOD at which sessions publish (`Session._next_publish`): two, so
+that a batch of periods ends with half of a loop thread's snapshots at most, whose building
+then fits between two periods (measured in docs/live.md, "Many periods in one compiled
+call"), and a batch runs half a PUBLISH_PERIOD."""
+_publish_phases = itertools.cycle(PUBLISH_PHASES)
 
 
 class Session:
@@ -127,14 +135,19 @@ class Session:
         self._trial_status = "idle"
         self._trial_labels = ("", "dominant")
         self._trial: Trial | None = None
-        self._block = np.empty((FLUSH_STEPS, len(SAMPLE_COLUMNS)))
+        self._block = np.empty((2 * FLUSH_STEPS, len(SAMPLE_COLUMNS)))
         """Rows of the running trial not yet handed to the recorder (the first `_filled`)."""
         self._filled = 0
         self._metrics: dict[str, Any] | None = None
         # What the loop thread keeps besides the station.
         self._steps = 0
         self._loop_start = time.perf_counter()
-        self._last_publish = self._loop_start
+        self._next_publish = self._loop_start
+        """Wall time (s) from which the next snapshot is due: PUBLISH_PERIOD apart on the
+        monotonic clock at one of PUBLISH_PHASES (the sessions made one after another taking
+        them in turn), so that a loop thread's sessions come due in as many groups, each ending
+        a batch of periods (app.live.periods) with its snapshots."""
+        self._publish_phase = next(_publish_phases) * PUBLISH_PERIOD
         self._stats = LoopStats(DT, self._loop_start)
         self._trail = Trail(self.station.state.x)
         self._clock = np.zeros(lanes.CLOCK_FIELDS)
@@ -334,14 +347,15 @@ class Session:
         """The loop fell behind and gives up `periods` periods."""
         self._stats.drop(periods)
 
-    def begin_periods(self, now: float) -> np.ndarray | None:
+    def begin_periods(self, deadline: float) -> np.ndarray | None:
         """The session's lane (app.live.lanes), holding its lock until `end_periods`, if each
         of its next periods is its compiled period (a simulated robot with its reflex ok, and
         the autopilot's person, or no person, handle or trial); else None, the lock not held.
-        The lane allows the periods until the next snapshot is due at wall time `now` (s)."""
+        The lane allows the periods from the one due at `deadline` (s, wall time) through the
+        first due at or after the next snapshot's time."""
         self._lock.acquire()
         try:
-            lane = self._next_lane(now)
+            lane = self._next_lane(deadline)
         except BaseException:
             self._lock.release()
             raise
@@ -361,10 +375,12 @@ class Session:
     def after_burst(self, now: float) -> None:
         """The statistics and, every PUBLISH_PERIOD, the snapshot."""
         self._stats.update(now)
-        if now - self._last_publish >= PUBLISH_PERIOD:
+        if now >= self._next_publish:
             with self._lock:
                 self._publish()
-            self._last_publish = now
+            phase = self._publish_phase
+            self._next_publish = (math.floor((now - phase) / PUBLISH_PERIOD) + 1) * PUBLISH_PERIOD
+            self._next_publish += phase
 
     # Under the lock -------------------------------------------------------------------------
 
@@ -418,7 +434,7 @@ class Session:
         lane[lanes.BLOCK_ROWS], lane[lanes.COLUMNS] = self._block.shape
         return lane
 
-    def _next_lane(self, now: float) -> np.ndarray | None:
+    def _next_lane(self, deadline: float) -> np.ndarray | None:
         station = self.station
         tick = station.tick
         if self._lock.waiting or self._stop.is_set() or tick is None:
@@ -447,7 +463,9 @@ class Session:
             lane[lanes.BLOCK] = self._block.ctypes.data
             clock[lanes.TRIAL_T0], clock[lanes.DONE_AT] = trial.t0, trial.loops_done_at
             clock[lanes.FILLED] = self._filled
-        lane[lanes.PERIODS] = max(1, math.ceil((self._last_publish + PUBLISH_PERIOD - now) / DT))
+        # through the first period due at or after the next snapshot's time (within 1e-6 of a
+        # period: the same instant, in floats, when the two clocks' multiples meet)
+        lane[lanes.PERIODS] = max(1, math.ceil((self._next_publish - deadline) / DT - 1e-6) + 1)
         return lane
 
     def _ran_periods(self, periods: int) -> None:
@@ -502,7 +520,7 @@ class Session:
         full block to the recorder."""
         if trial.done:
             self._end_trial("completed")
-        elif self._filled == FLUSH_STEPS:
+        elif self._filled >= FLUSH_STEPS:
             self._flush_rows()
 
     def _publish(self) -> None:
@@ -612,6 +630,7 @@ class _SessionLock:
 
     @property
     def waiting(self) -> bool:
+        """Whether a thread waits for the lock (or is about to)."""
         return bool(self._waiters)
 
     def __enter__(self) -> None:
