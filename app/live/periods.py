@@ -5,8 +5,8 @@ with the bookkeeping a `Session.tick` does around it, until one of them needs Py
 Why: between two periods stepped from Python, the interpreter's own work (the scheduler's
 loop, the sleep's call, the session's, trial's, station's and tick's layers) costs its time and
 evicts the kernel's data from the caches; a loop thread that stays in compiled code from one
-period to the next costs a third less CPU a period (docs/live.md, "Many periods in one compiled
-call"). The GIL is released for the whole call.
+period to the next costs less CPU a period (measured in docs/live.md, "Many periods in one
+compiled call"). The GIL is released for the whole call.
 
 A session offers its next periods as a lane (app.live.lanes) when each of them would be its
 compiled period, autopilot or idle (`Session.begin_periods`); the scheduler (app.live.scheduler)

@@ -72,11 +72,11 @@ FLUSH_STEPS = 100
 periods (app.live.periods) go on in the block, which holds twice as many, until the batch ends."""
 PUBLISH_PERIOD = 0.015
 """Wall time (s) between two snapshots."""
-PUBLISH_PHASES = (0.0, 0.5)
-"""The times in PUBLISH_PERIOD at which sessions publish (`Session._next_publish`): two, so
-that a batch of periods ends with half of a loop thread's snapshots at most, whose building
-then fits between two periods (measured in docs/live.md, "Many periods in one compiled
-call"), and a batch runs half a PUBLISH_PERIOD."""
+PUBLISH_PHASES = (0.0, 0.25, 0.5, 0.75)
+"""The times in PUBLISH_PERIOD at which sessions publish (`Session._next_publish`), taken in
+turn: as many as a loop process's sessions by default (SESSIONS_PER_LOOP, app.live.demo), so
+that a batch of periods (app.live.periods) ends with one snapshot to build, which fits before
+the next period is due (measured in docs/live.md, "Many periods in one compiled call")."""
 _publish_phases = itertools.cycle(PUBLISH_PHASES)
 
 
