@@ -28,8 +28,10 @@ change during a trial, or its subclass `InvalidInput` for an argument out of ran
 beyond reach); `controller.ParameterError` for bad parameters.
 
 Threads: the loop thread steps the session once per period (`tick`, the `Periodic` interface of
-app.live.scheduler). Every command takes the session's lock for microseconds; the loop thread
-takes it for one control step at a time, so a command lands between two steps. The loop never
+app.live.scheduler), or many periods at once (`begin_periods`, `end_periods`: app.live.periods).
+Every command takes the session's lock for microseconds; the loop thread takes it for one
+control step or one batch of periods at a time, so a command lands between two steps (a
+waiting one makes the next period a single step, `_SessionLock`). The loop never
 waits on a browser or on the disk: views read `snapshot()`, and a running trial's rows go in
 blocks of `FLUSH_STEPS` to the recorder's queue (app.recording.recorder), which writes them to
 SQLite.
