@@ -508,8 +508,9 @@ def _machine_idle() -> float:
     """Idle CPU time (s, idle + iowait, summed over the CPUs) of the whole machine so far.
 
     Busy time is what is left of wall time x CPUs: the kernel samples user and system time at
-    its ticks, which in this VM counted 0.32 of the 0.68 cores busy during a soak (the server
-    alone used 0.6), but it accounts idle time exactly."""
+    its ticks, which undercounts the loops' short bursts between two ticks. Idle time is
+    closer, not exact: it too can count a CPU idle through such bursts, so the machine's busy
+    share can come out below the server's own CPU (docs/soak.md)."""
     values = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
     return (int(values[3]) + int(values[4])) / os.sysconf("SC_CLK_TCK")
 
