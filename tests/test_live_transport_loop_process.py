@@ -10,6 +10,7 @@ import os
 import resource
 import signal
 import sqlite3
+import subprocess
 import time
 from pathlib import Path
 
@@ -192,7 +193,12 @@ def test_loop_cpus_keep_the_loops_there_and_everything_else_off_them(tmp_path):
         assert httpx.get(f"{base}/api/trials/{trial_id}").json()["status"] == "stopped"
     finally:
         process.send_signal(signal.SIGINT)
-        output = process.communicate(timeout=30)[0]
+        try:
+            output = process.communicate(timeout=30)[0]
+        except subprocess.TimeoutExpired:  # not left running beside the other tests
+            process.kill()
+            process.communicate()
+            raise
     assert process.returncode == 0, output
 
 
