@@ -183,14 +183,21 @@ class Demo:
 @contextlib.contextmanager
 def running_demo(data: Path, options: DemoOptions | None = None) -> Iterator[Demo]:
     """`pbsc demo --no-viewer` with `options`, its database under `data`, for a `with` block;
-    on leaving it, SIGINT, and the server must stop cleanly (exit status 0)."""
+    on leaving it, SIGINT, and the server must stop cleanly (exit status 0). A failure inside
+    the block carries what the server printed."""
     started = start_demo(replace(options or DemoOptions(), data=data, no_viewer=True))
     demo = Demo(started.base, data)
+    failure: BaseException | None = None
     try:
         yield demo
+    except BaseException as error:
+        failure = error
+        raise
     finally:
         stop_demo(started.process, signal.SIGINT, 20.0)
         demo.output = started.process.communicate()[0]
+        if failure is not None:
+            failure.add_note(f"what the demo printed:\n{demo.output}")
     assert started.process.returncode == 0, demo.output
 
 

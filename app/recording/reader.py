@@ -15,14 +15,14 @@ from collections.abc import Callable, Iterator
 from contextlib import closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path as FilePath
-from typing import Any, TypeVar
+from typing import TypeVar
 
-import adbc_driver_sqlite.dbapi as adbc
 import numpy as np
-import pyarrow.compute as pc
+import pyarrow as pa
 
 from app.loop.samples import SAMPLE_COLUMNS
 from app.loop.trial import TRIAL_LOOPS
+from app.recording.bulk import read_floats
 from app.recording.protocol_schema import (
     HAS_TABLE,
     SELECT_ANSWERS,
@@ -37,10 +37,7 @@ from app.recording.protocol_schema import (
 )
 from app.recording.schema import (
     COUNT_SAMPLES,
-    LAST_SAMPLE,
-    SELECT_SAMPLE_BLOCK,
     SELECT_SAMPLES,
-    SELECT_SAMPLES_TYPED,
     TRIALS_TABLE_INFO,
     TrialRow,
     select_trials,
@@ -162,46 +159,25 @@ class Reader:
         return count
 
     def samples(self, trial_id: int) -> np.ndarray:
-        """A trial's rows (N, len(SAMPLE_COLUMNS)) in k order."""
-        table = self.samples_table(trial_id)
-        return np.column_stack([column.to_numpy() for column in table.columns]).reshape(
-            -1, len(SAMPLE_COLUMNS)
-        )
+        """A trial's rows (N, len(SAMPLE_COLUMNS)) in k order (NaN where SQLite holds NULL), read
+        in one pass by compiled code (app.recording.bulk), several times faster than rows of
+        Python floats (docs/recording.md)."""
+        with self._errors():
+            return read_floats(str(self.db_path), SELECT_SAMPLES, trial_id)
 
-    def samples_table(self, trial_id: int) -> Any:
-        """A trial's samples as a pyarrow Table, one float64 column per name of SAMPLE_COLUMNS
-        (NaN where SQLite holds NULL), in k order: read into Arrow in one pass through ADBC's
-        SQLite driver, several times faster than rows of Python floats (docs/recording.md)."""
-        uri = f"{FilePath(self.db_path).resolve().as_uri()}?mode=ro"
-        try:
-            with adbc.connect(uri) as connection, connection.cursor() as cursor:
-                cursor.execute(SELECT_SAMPLES_TYPED, (trial_id,))
-                table = cursor.fetch_arrow_table().slice(1)
-        except adbc.Error as error:
-            raise ReadError(self.db_path, error) from None
-        nan = float("nan")
-        return table.from_arrays(
-            [pc.fill_null(column, nan) for column in table.columns], names=list(SAMPLE_COLUMNS)
-        )
+    def samples_table(self, trial_id: int) -> pa.Table:
+        """A trial's samples as a pyarrow Table, one float64 column per name of SAMPLE_COLUMNS."""
+        rows = self.samples(trial_id)
+        return pa.table([np.ascontiguousarray(column) for column in rows.T], names=SAMPLE_COLUMNS)
 
     def samples_csv(self, trial_id: int, block: int) -> Iterator[str]:
-        """A trial's samples as CSV text (header SAMPLE_COLUMNS; floats exact, repr): the rows
-        it has now, read in blocks of `block` rows; this reader is closed now.
-
-        Each block is read on a connection of its own, opened and closed by the thread that asks
-        for the block: a streaming response's iterator is advanced by whichever server thread is
-        free, and a SQLite connection may only be used by the thread that opened it (a shared
-        one cut downloads short). The rows end at the last sample recorded when this is called,
-        so every copy of a trial is the same, even while it records."""
-        with closing(self), self._errors():
-            (last,) = self._db.execute(LAST_SAMPLE, (trial_id,)).fetchone()
-        return _csv_blocks(self.db_path, trial_id, block, -1 if last is None else last)
-
-    def sample_block(self, trial_id: int, after: int, last: int, block: int) -> list[tuple]:
-        """At most `block` of a trial's samples with after < k <= last, in k order, each as
-        (k, *SAMPLE_COLUMNS)."""
-        with self._errors():
-            return self._db.execute(SELECT_SAMPLE_BLOCK, (trial_id, after, last, block)).fetchall()
+        """A trial's samples as CSV text (header SAMPLE_COLUMNS; floats exact, repr), in blocks
+        of `block` rows: the rows it has now, read before the first block is given, so that a
+        download is never cut by a read failing halfway and every copy of a trial is the same,
+        even while it records; this reader is closed now."""
+        with closing(self):
+            rows = self.samples(trial_id)
+        return _csv_blocks(rows, block)
 
     def participants(self) -> list[ParticipantRow]:
         """Every participant, in id order (none in a database without the study's tables)."""
@@ -253,18 +229,13 @@ class Reader:
             raise ReadError(self.db_path, error) from None
 
 
-def _csv_blocks(db_path: str | FilePath, trial_id: int, block: int, last: int) -> Iterator[str]:
-    """Reader.samples_csv's text, the samples up to k = `last`, each block on a fresh
-    connection."""
+def _csv_blocks(rows: np.ndarray, block: int) -> Iterator[str]:
+    """Reader.samples_csv's text of `rows`, the header first."""
     yield ",".join(SAMPLE_COLUMNS) + "\n"
-    k = -1
-    while k < last:
-        with Reader(db_path) as reader:
-            rows = reader.sample_block(trial_id, k, last, block)
-        if not rows:
-            return
-        k = rows[-1][0]
-        yield "".join(",".join(map(repr, row[1:])) + "\n" for row in rows)
+    for start in range(0, len(rows), block):
+        yield "".join(
+            ",".join(map(repr, row)) + "\n" for row in rows[start : start + block].tolist()
+        )
 
 
 def _bounds_sql(lower: np.ndarray, upper: np.ndarray, q_tol: float) -> str:

@@ -120,25 +120,6 @@ SELECT_SAMPLES = (
     + " FROM samples WHERE trial_id = ? ORDER BY k"
 )
 """A trial's samples in SAMPLE_COLUMNS order, in k order. Parameter: trial id."""
-SELECT_SAMPLES_TYPED = (
-    "SELECT "
-    + ", ".join(f'0.0 AS "{name}"' for name in SAMPLE_COLUMNS)
-    + " UNION ALL SELECT * FROM ("
-    + SELECT_SAMPLES
-    + ")"
-)
-"""SELECT_SAMPLES behind one row of 0.0 in every column, for a reader that infers each column's
-type from its first rows (ADBC's SQLite driver: a NaN is stored as NULL, and a column whose
-first rows are all NULL would be taken for integers). Parameter: trial id."""
-LAST_SAMPLE = "SELECT MAX(k) FROM samples WHERE trial_id = ?"
-"""A trial's last sample index k (NULL if it has none). Parameter: trial id."""
-SELECT_SAMPLE_BLOCK = (
-    "SELECT k, "
-    + ", ".join(f'"{name}"' for name in SAMPLE_COLUMNS)
-    + " FROM samples WHERE trial_id = ? AND k > ? AND k <= ? ORDER BY k LIMIT ?"
-)
-"""The next block of a trial's samples: k, then SAMPLE_COLUMNS. Parameters: trial id, the last k
-already read (exclusive), the last k to read (inclusive), the block's size."""
 
 # The backup and the check (app.recording.maintenance) -------------------------------------
 START_READ = "SELECT COUNT(*) FROM sqlite_master"
