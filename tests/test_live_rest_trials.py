@@ -1,7 +1,8 @@
 """REST over the recorded trials (app/live/rest/trials.py) under load: one trial downloaded as
 CSV and as Parquet by many clients at once, while another session records, against a real
 `pbsc demo` server. Every copy must be whole, the same as every other, and the trial's rows
-value for value."""
+value for value. And a database that cannot be read: the download refused, with SQLite's
+reason."""
 
 from __future__ import annotations
 
@@ -13,10 +14,11 @@ import httpx
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import poll_json, running_demo
+from conftest import poll_json, running_demo, served_app
 
 from app.loop.samples import SAMPLE_COLUMNS
 from app.recording.reader import Reader
+from controller import Circle
 
 pytestmark = pytest.mark.slow
 
@@ -81,3 +83,26 @@ def test_downloads_at_once_while_a_session_records_are_whole_and_identical(tmp_p
     table = pq.read_table(io.BytesIO(parquets[0]))
     assert table.column_names == list(SAMPLE_COLUMNS)
     np.testing.assert_array_equal(table.to_pandas().to_numpy(), stored)
+
+
+def test_a_database_that_cannot_be_read_is_a_503_naming_the_file_and_sqlites_reason(tmp_path):
+    with served_app(tmp_path / "pbsc.sqlite3") as app, httpx.Client(base_url=app.base) as http:
+        trial_id = app.manager.recorder.begin_trial(
+            "s",
+            "V01",
+            "dominant",
+            "shared",
+            {"v_max": 0.2},
+            Circle((0.5, 0.0, 0.5), 0.05).as_dict(),
+        )
+        assert app.manager.recorder.flush()
+        with sqlite3.connect(tmp_path / "pbsc.sqlite3") as db:
+            db.execute("DROP TABLE samples")
+        for url in [
+            f"/api/trials/{trial_id}/samples.csv",
+            f"/api/trials/{trial_id}/samples.parquet",
+        ]:
+            refused = http.get(url)
+            assert refused.status_code == 503, (url, refused.text)
+            assert "pbsc.sqlite3" in refused.json()["detail"], url
+            assert "no such table: samples" in refused.json()["detail"], url

@@ -43,6 +43,7 @@ from app.live.rest.feedback import WS_MAX_BYTES
 from app.live.scheduler import format_cpus, keep_to_cpus, parse_cpus
 from app.live.transport.loop_process import LoopConfig
 from app.live.transport.proxies import LoopProcesses, LoopRefused, RemoteManager
+from app.recording.bulk import compile_now
 from robot.model import ModelError
 from robot.robot import Robot
 
@@ -288,6 +289,7 @@ def run(args: argparse.Namespace) -> int:
         return _refuse(str(error))
     recorder = loops.recorder
     print(recorder.message)
+    compile_now()  # the downloads' read of a trial's samples, before a first download waits
     manager = RemoteManager(loops, args.max_sessions, args.model)
     study = Study(recorder)
     server = uvicorn.Server(

@@ -21,7 +21,7 @@ from typing import Protocol
 
 import numpy as np
 
-from app.live.lanes import NEXT_DEADLINE, OUT, PREVIOUS, TURN
+from app.live.lanes import LANE, NEXT_DEADLINE, OUT, PREVIOUS, TURN
 
 MAX_LAG = 0.1
 """Wall time (s) the loop may fall behind before it gives up catching up and drops the lag."""
@@ -111,6 +111,10 @@ class LoopScheduler:
         self._on_fault = on_fault
         self._stall_bound = stall_bound
         self._members: tuple[Periodic, ...] = ()
+        self._table = np.zeros((0, LANE), dtype=np.int64)
+        """The members' lanes of a batch (`_periods`), one row each; the loop thread's own."""
+        self._left = np.zeros(0, dtype=np.int64)
+        """The members `run` left to step in a batch's last period."""
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
 
@@ -204,22 +208,25 @@ class LoopScheduler:
         in it complete here, by `tick`). A member whose `begin_periods`, `end_periods` or
         `tick` raises is reported to `on_fault` (without it, the error ends the loop thread)
         and its periods are stepped by `tick`."""
+        if len(self._table) != len(members):
+            self._table = np.zeros((len(members), LANE), dtype=np.int64)
+            self._left = np.zeros(len(members), dtype=np.int64)
+        table, left = self._table, self._left
+        left[:] = 0
         begun: list[Periodic] = []
-        lanes = []
-        left = np.zeros(len(members), dtype=np.int64)
         ran = 0
         try:
             for member in members:
                 lane = self._begin(member, deadline)
                 if lane is None:
                     break
+                table[len(begun)] = lane
                 begun.append(member)
-                lanes.append(lane)
             if len(begun) == len(members):
                 from app.live.periods import run  # loaded by the members' first lanes' makers
 
-                ran = run(np.stack(lanes), deadline, self.dt, MAX_LAG, self._stall_bound,
-                          previous, turn, out, left)  # fmt: skip
+                ran = run(table, deadline, self.dt, MAX_LAG, self._stall_bound, previous, turn,
+                          out, left)  # fmt: skip
         finally:
             for member, skipped in zip(begun, left, strict=False):
                 try:

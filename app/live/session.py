@@ -444,7 +444,7 @@ class Session:
         if not station.state.safety_ok:
             return None
         person = self._person
-        trial = self._trial if self._trial_status == "running" else None
+        trial = self._running_trial()
         if person is not None:
             if tick.person is not person:
                 return None
@@ -480,17 +480,21 @@ class Session:
             self._last_input = (person.hand, station.tick.f_person)
         else:
             self._last_input = (station.state.x, self._f_person)
-        trial = self._trial if self._trial_status == "running" else None
+        trial = self._running_trial()
         if trial is not None:
             trial.counted(periods)
             self._filled = int(self._clock[lanes.FILLED])
             self._rows_stepped(trial)
 
+    def _running_trial(self) -> Trial | None:
+        """The trial, while it runs."""
+        return self._trial if self._trial_status == "running" else None
+
     def _step(self) -> None:
         """One control period."""
         station = self.station
         person = self._person
-        trial = self._trial if self._trial_status == "running" else None
+        trial = self._running_trial()
         if person is not None:
             t = station.t - self._person_t0
             if trial is None:

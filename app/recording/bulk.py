@@ -33,28 +33,45 @@ BUSY_TIMEOUT_MS = 5000
 ROWS_AT_ONCE = 16384
 """Rows the compiled loop fills before Python gives it room for more."""
 
-_sqlite = ctypes.CDLL(_sqlite3.__file__)
-"""`sqlite3`'s own SQLite: a lookup through the extension finds the library it was linked with
-(or the copy built into it)."""
 _p = ctypes.c_void_p
-for _name, _result, _arguments in (
-    ("sqlite3_open_v2", ctypes.c_int, [ctypes.c_char_p, ctypes.POINTER(_p), ctypes.c_int, _p]),
-    ("sqlite3_busy_timeout", ctypes.c_int, [_p, ctypes.c_int]),
-    (
-        "sqlite3_prepare_v2",
+_PROTOTYPES = {
+    "sqlite3_open_v2": (ctypes.c_int, [ctypes.c_char_p, ctypes.POINTER(_p), ctypes.c_int, _p]),
+    "sqlite3_busy_timeout": (ctypes.c_int, [_p, ctypes.c_int]),
+    "sqlite3_prepare_v2": (
         ctypes.c_int,
         [_p, ctypes.c_char_p, ctypes.c_int, ctypes.POINTER(_p), _p],
     ),
-    ("sqlite3_bind_int64", ctypes.c_int, [_p, ctypes.c_int, ctypes.c_int64]),
-    ("sqlite3_column_count", ctypes.c_int, [_p]),
-    ("sqlite3_errmsg", ctypes.c_char_p, [_p]),
-    ("sqlite3_finalize", ctypes.c_int, [_p]),
-    ("sqlite3_close_v2", ctypes.c_int, [_p]),
-):
-    getattr(_sqlite, _name).restype = _result
-    getattr(_sqlite, _name).argtypes = _arguments
-for _name in ("sqlite3_step", "sqlite3_column_type", "sqlite3_column_double"):
-    binding.add_symbol(_name, ctypes.cast(getattr(_sqlite, _name), _p).value)
+    "sqlite3_bind_int64": (ctypes.c_int, [_p, ctypes.c_int, ctypes.c_int64]),
+    "sqlite3_column_count": (ctypes.c_int, [_p]),
+    "sqlite3_errmsg": (ctypes.c_char_p, [_p]),
+    "sqlite3_finalize": (ctypes.c_int, [_p]),
+    "sqlite3_close_v2": (ctypes.c_int, [_p]),
+}
+"""The functions called from Python: (result, arguments)."""
+_COMPILED_CALLS = ("sqlite3_step", "sqlite3_column_type", "sqlite3_column_double")
+"""The functions `_fill` calls."""
+
+
+def _sqlite_of_sqlite3() -> ctypes.CDLL:
+    """`sqlite3`'s own SQLite, its functions typed, those `_fill` calls given to the compiler: a
+    lookup through the `_sqlite3` extension finds the library it was linked with (or the copy
+    built into it). ImportError if it finds none."""
+    library = ctypes.CDLL(_sqlite3.__file__)
+    try:
+        for name, (result, arguments) in _PROTOTYPES.items():
+            function = getattr(library, name)
+            function.restype, function.argtypes = result, arguments
+        for name in _COMPILED_CALLS:
+            binding.add_symbol(name, ctypes.cast(getattr(library, name), _p).value)
+    except AttributeError as error:
+        raise ImportError(
+            f"the SQLite of Python's sqlite3 ({_sqlite3.__file__}) does not export the functions "
+            f"through which pbsc reads the recorded samples (app/recording/bulk.py): {error}"
+        ) from None
+    return library
+
+
+_sqlite = _sqlite_of_sqlite3()
 
 # A pointer is passed as an integer of its width (types.intp), as the C calling conventions do.
 _step: Any = types.ExternalFunction("sqlite3_step", types.int32(types.intp))
@@ -82,6 +99,11 @@ def _fill(statement: int, out: np.ndarray) -> tuple[int, int]:  # pragma: no cov
                 out[n, j] = _column_double(statement, j)
         n += 1
     return n, _ROW
+
+
+def compile_now() -> None:
+    """Compile `_fill` (or load it from the cache) now, before a first read waits for it."""
+    _fill.compile("UniTuple(int64, 2)(intp, float64[:, ::1])")
 
 
 def read_floats(db_path: str, sql: str, parameter: int) -> np.ndarray:

@@ -152,8 +152,8 @@ class RecordedTrials:
             return db.samples_table(trial_id)
 
     def samples_csv(self, trial_id: int, block: int = 2000) -> Iterator[str]:
-        """A trial's samples as CSV text (header SAMPLE_COLUMNS; floats exact, repr), read in
-        blocks of `block` rows; the database is opened now, so errors raise here."""
+        """A trial's samples as CSV text (Reader.samples_csv), `block` rows at a time; they are
+        read now, so errors raise here."""
         return self._reader().samples_csv(trial_id, block)
 
     def _reader(self) -> Reader:

@@ -12,10 +12,11 @@ from fastapi.responses import Response, StreamingResponse
 
 from app.live.rest.problems import TrialId, problems
 from app.recording.export import parquet_bytes
+from app.recording.reader import ReadError
 from app.recording.recorder import RecordedTrials, RecordingUnavailable
 
-TRIAL_REFUSALS: dict[type[Exception], int] = {RecordingUnavailable: 503}
-"""Status code of each of the trials' errors."""
+TRIAL_REFUSALS: dict[type[Exception], int] = {RecordingUnavailable: 503, ReadError: 503}
+"""Status code of each of the trials' errors (ReadError: the file and SQLite's reason)."""
 
 
 def _recorder(request: Request) -> RecordedTrials:
