@@ -30,11 +30,12 @@ LOOPS, S, COUNTER = range(3)
 
 def count_loops(state: np.ndarray, s_near: float) -> float:
     """The loops of `state` (a `LoopCounter`'s) after a step to `s_near`; plain enough for numba
-    (app.live.periods compiles it)."""
-    ds = s_near - state[S]
-    state[LOOPS] += ds - round(ds)
-    state[S] = s_near
-    return state[LOOPS]
+    (app.live.periods compiles it). The state's numbers are taken out as floats: in Python, the
+    live tick's path, `round` of a numpy float is slow."""
+    ds = s_near - float(state[S])
+    loops = float(state[LOOPS]) + (ds - round(ds))
+    state[LOOPS], state[S] = loops, s_near
+    return loops
 
 
 class LoopCounter:
