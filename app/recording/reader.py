@@ -167,8 +167,12 @@ class Reader:
 
     def samples_table(self, trial_id: int) -> pa.Table:
         """A trial's samples as a pyarrow Table, one float64 column per name of SAMPLE_COLUMNS."""
-        rows = self.samples(trial_id)
-        return pa.table([np.ascontiguousarray(column) for column in rows.T], names=SAMPLE_COLUMNS)
+        columns = np.ascontiguousarray(self.samples(trial_id).T)
+        arrays = [  # from the numbers' buffers: `pa.array` would import pandas (0.2 s) at first
+            pa.Array.from_buffers(pa.float64(), len(column), [None, pa.py_buffer(column)])
+            for column in columns
+        ]
+        return pa.Table.from_arrays(arrays, names=list(SAMPLE_COLUMNS))
 
     def samples_csv(self, trial_id: int, block: int) -> Iterator[str]:
         """A trial's samples as CSV text (header SAMPLE_COLUMNS; floats exact, repr), in blocks
