@@ -168,7 +168,7 @@ class Reader:
     def samples_table(self, trial_id: int) -> pa.Table:
         """A trial's samples as a pyarrow Table, one float64 column per name of SAMPLE_COLUMNS."""
         columns = np.ascontiguousarray(self.samples(trial_id).T)
-        arrays = [  # from the numbers' buffers: `pa.array` would import pandas (0.2 s) at first
+        arrays = [  # from the numbers' buffers: `pa.array` would import pandas at first use
             pa.Array.from_buffers(pa.float64(), len(column), [None, pa.py_buffer(column)])
             for column in columns
         ]
