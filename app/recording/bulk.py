@@ -25,11 +25,11 @@ import numpy as np
 from llvmlite import binding
 from numba import njit, types
 
+from app.recording.schema import BUSY_TIMEOUT
+
 _ROW, _DONE, _NULL = 100, 101, 5
 """SQLITE_ROW, SQLITE_DONE (sqlite3_step) and SQLITE_NULL (sqlite3_column_type)."""
 _OPEN_READONLY = 0x1
-BUSY_TIMEOUT_MS = 5000
-"""How long a read waits for a lock another connection holds (sqlite3's default, 5 s)."""
 ROWS_AT_ONCE = 16384
 """Rows the compiled loop fills before Python gives it room for more."""
 
@@ -119,7 +119,7 @@ def read_floats(db_path: str, sql: str, parameter: int) -> np.ndarray:
             db,
             _sqlite.sqlite3_open_v2(str(db_path).encode(), ctypes.byref(db), _OPEN_READONLY, None),
         )
-        _sqlite.sqlite3_busy_timeout(db, BUSY_TIMEOUT_MS)
+        _sqlite.sqlite3_busy_timeout(db, round(1000 * BUSY_TIMEOUT))
         _check(db, _sqlite.sqlite3_prepare_v2(db, sql.encode(), -1, ctypes.byref(statement), None))
         _check(db, _sqlite.sqlite3_bind_int64(statement, 1, parameter))
         columns = _sqlite.sqlite3_column_count(statement)

@@ -39,10 +39,8 @@ from app.recording.protocol_schema import (
     WithdrawalRow,
 )
 from app.recording.reader import Row, read_rows
+from app.recording.schema import BUSY_TIMEOUT
 from controller.errors import PbscError
-
-BUSY_TIMEOUT_MS = 5000
-"""How long (ms) a write waits for the writer process's transaction to end."""
 
 
 class ParticipantStoreError(PbscError, RuntimeError):
@@ -62,7 +60,7 @@ class ParticipantStore:
         try:
             self._db = sqlite3.connect(
                 self.db_path, isolation_level=None, check_same_thread=False,
-                timeout=BUSY_TIMEOUT_MS / 1000,
+                timeout=BUSY_TIMEOUT,
             )  # fmt: skip
         except sqlite3.Error as error:
             raise ParticipantStoreError(f"cannot open {self.db_path}: {error}") from None

@@ -52,6 +52,7 @@ from app.recording.messages import (
 from app.recording.reader import Reader, ReadError, metric_params, read_samples, read_trials
 from app.recording.schema import (
     ADDED_COLUMNS,
+    BUSY_TIMEOUT,
     END_TRIAL,
     LAST_TRIAL_ID,
     SAMPLES_TABLE_INFO,
@@ -69,9 +70,6 @@ from controller.metrics import MetricParams, trial_metrics
 
 WRITER_NICE = 10
 """The writer process's nice increment: it yields the cores to the live loops."""
-BUSY_TIMEOUT = 5.0
-"""Wall time (s) opening the database waits for another connection's lock (sqlite3's own
-default busy timeout)."""
 WRITER_START_TIMEOUT = 30.0
 """Wall time (s) a new recorder waits for its writer process to be up."""
 

@@ -19,6 +19,10 @@ from typing import NamedTuple
 
 from app.loop.samples import SAMPLE_COLUMNS
 
+BUSY_TIMEOUT = 5.0
+"""How long (s) a connection to the database waits for a lock another connection holds
+(sqlite3's own default): the recorder's writer, the participants' store and the readers alike."""
+
 
 class TrialRow(NamedTuple):
     """One row of the trials table, in column order (so it is its own INSERT parameters)."""
