@@ -20,8 +20,9 @@ from typing import NamedTuple
 from app.loop.samples import SAMPLE_COLUMNS
 
 BUSY_TIMEOUT = 5.0
-"""How long (s) a connection to the database waits for a lock another connection holds
-(sqlite3's own default): the recorder's writer, the participants' store and the readers alike."""
+"""How long (s) a connection to the database waits for a lock another connection holds: sqlite3's
+own default, which the writer process's and the readers' connections keep; the recorder's
+start, the participants' store and the bulk read (app.recording.bulk) set it."""
 
 
 class TrialRow(NamedTuple):
