@@ -45,7 +45,7 @@ import secrets
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -67,6 +67,9 @@ from controller.params import DT, MODES
 from controller.paths import study_circle
 from controller.vec import EPS, angle, norm
 from robot.seam import Arm
+
+if TYPE_CHECKING:  # a type only: the real arm's loop process never loads the compiled period
+    from app.loop.tick import Tick
 
 KINDS = ("viewer", "headless")
 FLUSH_STEPS = 100
@@ -154,6 +157,9 @@ class Session:
         self._trail = Trail(self.station.state.x)
         self._clock = np.zeros(lanes.CLOCK_FIELDS)
         self._lane = self._fixed_lane()
+        self._lane_of: tuple[Tick | None, Trial | None] = (None, None)
+        """The tick and the trial whose arrays' addresses `_lane` holds (`_next_lane`: an
+        address costs about a microsecond to look up, a third of a lane's making)."""
         self._publish()
         self._scheduler = scheduler or LoopScheduler(DT)
         self._scheduler.add(self)
@@ -451,19 +457,25 @@ class Session:
         elif self._handle is not None or trial is not None:
             return None
         lane, clock = self._lane, self._clock
-        lane[lanes.TABLE], lane[lanes.INTS] = tick.table.ctypes.data, tick.ints.ctypes.data
+        lane_tick, lane_trial = self._lane_of
+        if tick is not lane_tick:
+            lane[lanes.TABLE], lane[lanes.INTS] = tick.table.ctypes.data, tick.ints.ctypes.data
+        if trial is not lane_trial:
+            if trial is None:
+                lane[lanes.COUNTER] = lane[lanes.BLOCK] = 0
+            else:
+                lane[lanes.COUNTER] = trial.counter.state.ctypes.data
+                lane[lanes.BLOCK] = self._block.ctypes.data
+                clock[lanes.TRIAL_T0], clock[lanes.DONE_AT] = trial.t0, trial.loops_done_at
+        if tick is not lane_tick or trial is not lane_trial:
+            self._lane_of = (tick, trial)
         lane[lanes.AUTOPILOT] = person is not None
         clock[lanes.T], clock[lanes.DT] = station.t, station.params.dt
         if person is not None:
             clock[lanes.PERSON_T0], clock[lanes.NEXT_PLAN] = self._person_t0, person.next_plan
         else:
             tick.f_person[:] = self._f_person
-        if trial is None:
-            lane[lanes.COUNTER] = lane[lanes.BLOCK] = 0
-        else:
-            lane[lanes.COUNTER] = trial.counter.state.ctypes.data
-            lane[lanes.BLOCK] = self._block.ctypes.data
-            clock[lanes.TRIAL_T0], clock[lanes.DONE_AT] = trial.t0, trial.loops_done_at
+        if trial is not None:
             clock[lanes.FILLED] = self._filled
         # through the first period due at or after the next snapshot's time (within 1e-6 of a
         # period: the same instant, in floats, when the two clocks' multiples meet)
