@@ -23,7 +23,14 @@ from app.live.manager import SessionManager
 from app.loop.samples import COLUMN, SAMPLE_COLUMNS
 from app.recording.recorder import Recorder
 from app.tools.harness import READY_LINE, DemoOptions
-from app.tools.soak import EXPORTS, SampleCheck, SoakError, _start_server, check_samples
+from app.tools.soak import (
+    EXPORTS,
+    SampleCheck,
+    SoakError,
+    _start_server,
+    check_samples,
+    format_table,
+)
 from controller.paths import study_circle
 from robot.kinematics import Kinematics
 from robot.model import HOME_Q, resolve_model
@@ -111,6 +118,8 @@ def test_bad_arguments_exit_2(capsys):
     assert "out of range" in capsys.readouterr().err
     assert main(["soak", "--sessions", "2", "--viser-tabs", "3"]) == 2
     assert "--viser-tabs = 3 is out of range [0, 2]" in capsys.readouterr().err
+    assert main(["soak", "--unwatched", "--viser-tabs", "1"]) == 2
+    assert "--viser-tabs needs Viser, which --unwatched leaves out" in capsys.readouterr().err
     assert main(["soak", "--loop-cpus", "0-"]) == 2
     assert "pbsc soak: --loop-cpus '0-' is not a CPU list" in capsys.readouterr().err
     # refused here, not as the server's exit status once it started (or a traceback)
@@ -169,6 +178,28 @@ def test_short_soak_reports_every_session_and_checks_its_samples(tmp_path):
         assert all("rtf" in failure or "lateness" in failure for failure in s["failures"]), s[
             "failures"
         ]
+
+
+@pytest.mark.slow
+def test_an_unwatched_soak_runs_without_viser_or_feedback_streams(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "app.cli", "soak", "--sessions", "1", "--minutes", "0.25",
+         "--unwatched", "--json", "--data", str(tmp_path)],
+        capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    report = json.loads(result.stdout)
+    assert result.returncode == (0 if report["ok"] else 1), result.stderr
+    assert report["unwatched"] and report["viser_tabs"] == 0
+    # No Viser: the demo printed no 3-D view; and no stream was read, which is no failure.
+    log = (tmp_path / "server.log").read_text()
+    assert "feedback page and REST:" in log and "3-D view and GUI:" not in log, log
+    (s,) = report["sessions"]
+    assert s["feedback_hz"] is None and s["feedback_gap_max_ms"] is None
+    assert not any("feedback" in failure for failure in s["failures"])
+    # The sessions ran, recorded and were checked as in any soak.
+    assert s["samples"] > 5_000 and s["v_s_over"] == 0 and s["nonfinite"] == 0
+    assert set(report["session_period_cpu_parts_us"]) == {"servers", "loops", "writers"}
+    assert "-" in format_table(report).splitlines()[3]  # the feedback columns, in the table
 
 
 @pytest.mark.slow

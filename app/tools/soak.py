@@ -4,12 +4,15 @@ the loops' timing and every recorded sample.
     pbsc soak                                    # 4 sessions for 10 minutes
     pbsc soak --sessions 2 --minutes 0.5 --json  # a short run; the report as JSON
     pbsc soak --viser-tabs 4                     # every session a real Viser tab (Chromium)
+    pbsc soak --unwatched                        # no Viser and no feedback stream: the loops alone
 
 It starts `pbsc demo` in a subprocess on free 127.0.0.1 ports, with its database in a fresh
 folder, and creates the sessions over REST with the autopilot on; once all exist, each is reset
 (its loop statistics start from zero there). Each session is kept in a trial (a new one as soon
 as the last has ended, cycling the modes and hands) and its feedback WebSocket is consumed
-throughout, as the study's screen would. At the end the running trials are stopped, the server
+throughout, as the study's screen would (with `--unwatched`, not: the demo then runs without
+Viser and no page reads a session, so its CPU is what the sessions cost with nobody watching,
+the servers answering REST alone). At the end the running trials are stopped, the server
 is stopped (SIGTERM: every sample is written) and the database is read.
 
 Per session it reports, over the run, the real-time factor (steps run x dt / wall time; target
@@ -292,13 +295,20 @@ async def _open_viser_tabs(viser_url: str, client: Client, tabs: int, folder: Pa
 
 
 async def _soak(
-    client: Client, viser_url: str, sessions: int, seconds: float, viser_tabs: int, data: Path
+    client: Client,
+    viser_url: str | None,
+    sessions: int,
+    seconds: float,
+    viser_tabs: int,
+    data: Path,
 ) -> tuple[list[SessionRun], float, dict[str, Any]]:
     """Create the sessions (the first `viser_tabs` Viser tabs), drive them for `seconds`, time
-    the exports (`_time_exports`), stop their trials; (runs, wall s, exports)."""
+    the exports (`_time_exports`), stop their trials; (runs, wall s, exports). Their feedback
+    streams are read unless `viser_url` is None (`--unwatched`: a demo without Viser)."""
     runs: list[SessionRun] = []
     browser = None
     if viser_tabs:
+        assert viser_url is not None
         browser, tab_ids = await _open_viser_tabs(viser_url, client, viser_tabs, data)
         runs += [SessionRun(tab_id, "viewer", i % len(MODES)) for i, tab_id in enumerate(tab_ids)]
     for i in range(len(runs), sessions):
@@ -312,6 +322,7 @@ async def _soak(
     readers = [
         asyncio.create_task(_consume_feedback(f"{ws_base}/ws/sessions/{run.id}", run))
         for run in runs
+        if viser_url is not None
     ]
     drivers: asyncio.Future[Any] | None = None
     try:
@@ -324,7 +335,7 @@ async def _soak(
         )
         watched: set[asyncio.Future[Any]] = {drivers, *readers}
         await asyncio.wait(watched, return_when=asyncio.FIRST_COMPLETED)
-        for run, reader in zip(runs, readers, strict=True):
+        for run, reader in zip(runs, readers, strict=False):  # no readers: unwatched
             if reader.done():
                 drivers.cancel()
                 await asyncio.gather(drivers, return_exceptions=True)
@@ -414,8 +425,11 @@ def _own_cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def session_report(run: SessionRun, check: SampleCheck, wall: float) -> dict[str, Any]:
-    """One session's figures and the targets or invariants it failed (messages)."""
+def session_report(
+    run: SessionRun, check: SampleCheck, wall: float, watched: bool = True
+) -> dict[str, Any]:
+    """One session's figures and the targets or invariants it failed (messages); its feedback
+    stream's figures None when it was not `watched` (`--unwatched`)."""
     start, end = run.start, run.end
     dt = end["params"]["dt"]
     span = end["wall_time"] - start["wall_time"]
@@ -437,7 +451,7 @@ def session_report(run: SessionRun, check: SampleCheck, wall: float) -> dict[str
         failures.append(f"{check.q_outside} samples with a joint beyond its limits")
     if check.nonfinite:
         failures.append(f"{check.nonfinite} samples with NaN or infinity")
-    if run.messages == 0:
+    if watched and run.messages == 0:
         failures.append("no feedback message received")
     return {
         "id": run.id,
@@ -450,8 +464,8 @@ def session_report(run: SessionRun, check: SampleCheck, wall: float) -> dict[str
         "dropped": end["dropped"],
         "steps": end["steps"] - start["steps"],
         "trials": dict(run.trials),
-        "feedback_hz": run.messages / wall,
-        "feedback_gap_max_ms": 1e3 * run.gap_max,
+        "feedback_hz": run.messages / wall if watched else None,
+        "feedback_gap_max_ms": 1e3 * run.gap_max if watched else None,
         **asdict(check),
         "q_margin": check.q_margin if check.samples else None,
         "ok": not failures,
@@ -466,8 +480,9 @@ def format_table(report: dict[str, Any]) -> str:
         f"{'drop':>6}{'trials':>7}{'wsHz':>6}{'gapms':>7}{'samples':>9}{'|vs|max':>8}"
         f"{'qmargin':>8}{'nonfin':>7}  ok"
     )
+    watched = "unwatched" if report["unwatched"] else f"{report['viser_tabs']} Viser tabs"
     lines = [
-        f"soak: {len(report['sessions'])} sessions ({report['viser_tabs']} Viser tabs) in "
+        f"soak: {len(report['sessions'])} sessions ({watched}) in "
         f"{report['loop_processes']} loop processes (CPUs {report['loop_cpus'] or 'any'}), "
         f"{report['seconds']:.0f} s; load average "
         f"{report['load_start'][0]:.2f} -> {report['load_end'][0]:.2f} (1 min); server CPU "
@@ -481,11 +496,12 @@ def format_table(report: dict[str, Any]) -> str:
         header,
     ]
     for s in report["sessions"]:
+        hz, gap = s["feedback_hz"], s["feedback_gap_max_ms"]  # None: unwatched
         lines.append(
             f"{s['id']:<9}{s['kind']:<9}{s['rtf']:>6.3f}{s['late_p50_ms']:>7.1f}"
             f"{s['late_p99_ms']:>7.1f}{s['late_peak_ms']:>8.1f}{s['overruns']:>8}{s['dropped']:>6}"
-            f"{sum(s['trials'].values()):>7}{s['feedback_hz']:>6.1f}"
-            f"{s['feedback_gap_max_ms']:>7.0f}{s['samples']:>9}{s['v_s_max']:>8.4f}"
+            f"{sum(s['trials'].values()):>7}{'-' if hz is None else f'{hz:.1f}':>6}"
+            f"{'-' if gap is None else f'{gap:.0f}':>7}{s['samples']:>9}{s['v_s_max']:>8.4f}"
             f"{s['q_margin'] if s['samples'] else math.nan:>8.3f}{s['nonfinite']:>7}"
             f"  {'yes' if s['ok'] else 'NO'}"
         )
@@ -523,9 +539,11 @@ def soak(
     viser_tabs: int = 0,
     sessions_per_loop: int | None = None,
     loop_cpus: str | None = None,
+    unwatched: bool = False,
 ) -> dict[str, Any]:
     """Run the soak (server in a subprocess, database under `data`; its sessions per loop
-    process and their CPUs `pbsc demo`'s default unless given) and return the report."""
+    process and their CPUs `pbsc demo`'s default unless given; `unwatched`: the demo without
+    Viser, no feedback stream read) and return the report."""
     from robot.kinematics import Kinematics
     from robot.model import resolve_model
 
@@ -534,11 +552,11 @@ def soak(
     demo = _start_server(
         DemoOptions(
             data=data, model=model, max_sessions=sessions, sessions_per_loop=sessions_per_loop,
-            loop_cpus=loop_cpus,
+            loop_cpus=loop_cpus, no_viewer=unwatched,
         )
     )  # fmt: skip
     process, base, viser_url = demo.process, demo.base, demo.viser
-    assert viser_url is not None  # with Viser
+    assert (viser_url is None) == unwatched  # Viser unless unwatched
     try:
         loops = sum(_is_loop_process(child) for child in _children(process.pid))
         load_start = os.getloadavg()
@@ -567,7 +585,9 @@ def soak(
     period_cpu_us = 1e6 * server_cpu * DT / sessions
     parts_us = {part: 1e6 * cpu * DT / sessions for part, cpu in part_cpu.items()}
     checks = check_samples(data / DB_NAME, kinematics.lower, kinematics.upper)
-    rows = [session_report(run, checks.get(run.id, SampleCheck()), wall) for run in runs]
+    rows = [
+        session_report(run, checks.get(run.id, SampleCheck()), wall, not unwatched) for run in runs
+    ]
     failures = [f"session {s['id']}: {failure}" for s in rows for failure in s["failures"]]
     if status != 0:
         failures.append(f"the server exited with status {status}; {_log_tail(data)}")
@@ -576,6 +596,7 @@ def soak(
         "seconds": wall,
         "loop_processes": loops,
         "viser_tabs": viser_tabs,
+        "unwatched": unwatched,
         "loop_cpus": loop_cpus,
         "load_start": list(load_start),
         "load_end": list(os.getloadavg()),
@@ -620,6 +641,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     add_shared_option(parser, "--model")
     parser.add_argument(
+        "--unwatched", action="store_true",
+        help="run the demo without Viser (--no-viewer) and read no feedback stream: the CPU "
+        "the sessions cost with nobody watching them",
+    )  # fmt: skip
+    parser.add_argument(
         "--data", type=Path, default=None,
         help=f"keep the database ({DB_NAME}) and server.log in this folder (default: a "
         "temporary folder, removed afterwards)",
@@ -642,6 +668,9 @@ def run(args: argparse.Namespace) -> int:
             f"pbsc soak: --viser-tabs = {args.viser_tabs} is out of range [0, {args.sessions}] "
             "(the sessions)", file=sys.stderr,
         )  # fmt: skip
+        return 2
+    if args.unwatched and args.viser_tabs:
+        print("pbsc soak: --viser-tabs needs Viser, which --unwatched leaves out", file=sys.stderr)
         return 2
     if not (math.isfinite(args.minutes) and 0.0 < args.minutes <= 24 * 60):
         print(f"pbsc soak: --minutes = {args.minutes} is out of range (0, 1440]", file=sys.stderr)
@@ -682,7 +711,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             report = soak(
                 args.sessions, 60.0 * args.minutes, args.model, data, args.viser_tabs,
-                args.sessions_per_loop, args.loop_cpus,
+                args.sessions_per_loop, args.loop_cpus, args.unwatched,
             )  # fmt: skip
         except SoakError as error:
             print(f"soak failed: {error}", file=sys.stderr)
