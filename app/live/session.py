@@ -158,8 +158,8 @@ class Session:
         self._clock = np.zeros(lanes.CLOCK_FIELDS)
         self._lane = self._fixed_lane()
         self._lane_of: tuple[Tick | None, Trial | None] = (None, None)
-        """The tick and the trial whose arrays' addresses `_lane` holds (`_next_lane`: an
-        address costs about a microsecond to look up, a third of a lane's making)."""
+        """The tick and the trial whose arrays' addresses `_lane` holds: `_next_lane` looks them
+        up again only when they change, the lookups being most of a lane's making (docs/live.md)."""
         self._publish()
         self._scheduler = scheduler or LoopScheduler(DT)
         self._scheduler.add(self)

@@ -4,7 +4,7 @@ the loops' timing and every recorded sample.
     pbsc soak                                    # 4 sessions for 10 minutes
     pbsc soak --sessions 2 --minutes 0.5 --json  # a short run; the report as JSON
     pbsc soak --viser-tabs 4                     # every session a real Viser tab (Chromium)
-    pbsc soak --unwatched                        # no Viser and no feedback stream: the loops alone
+    pbsc soak --unwatched                        # no Viser and no feedback stream: nobody watching
 
 It starts `pbsc demo` in a subprocess on free 127.0.0.1 ports, with its database in a fresh
 folder, and creates the sessions over REST with the autopilot on; once all exist, each is reset
