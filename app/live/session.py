@@ -467,8 +467,7 @@ class Session:
                 lane[lanes.COUNTER] = trial.counter.state.ctypes.data
                 lane[lanes.BLOCK] = self._block.ctypes.data
                 clock[lanes.TRIAL_T0], clock[lanes.DONE_AT] = trial.t0, trial.loops_done_at
-        if tick is not lane_tick or trial is not lane_trial:
-            self._lane_of = (tick, trial)
+        self._lane_of = (tick, trial)
         lane[lanes.AUTOPILOT] = person is not None
         clock[lanes.T], clock[lanes.DT] = station.t, station.params.dt
         if person is not None:
