@@ -199,7 +199,8 @@ def test_an_unwatched_soak_runs_without_viser_or_feedback_streams(tmp_path):
     # The sessions ran, recorded and were checked as in any soak.
     assert s["samples"] > 5_000 and s["v_s_over"] == 0 and s["nonfinite"] == 0
     assert set(report["session_period_cpu_parts_us"]) == {"servers", "loops", "writers"}
-    assert "-" in format_table(report).splitlines()[3]  # the feedback columns, in the table
+    # the table's two feedback columns say "-"
+    assert format_table(report).splitlines()[3].split().count("-") == 2
 
 
 @pytest.mark.slow
