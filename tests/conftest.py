@@ -81,6 +81,23 @@ def wait_until(predicate: Callable[[], T], timeout: float, what: str, period: fl
     return value
 
 
+class Texts:
+    """What a snapshot writer sends (app.live.transport.shared), kept as the servers' listener
+    would."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, int, dict[str, Any]]] = []
+
+    def __call__(self, session_id: str, version: int, values: dict[str, Any]) -> None:
+        self.sent.append((session_id, version, values))
+
+    def give(self, reader: Any, session_id: str | None = None) -> None:
+        """Every text sent (of `session_id` only, if given) to `reader`."""
+        for sent_by, version, values in self.sent:
+            if session_id in (None, sent_by):
+                reader.offer_texts(version, values)
+
+
 class WaitTimeout(TimeoutError, AssertionError):
     """What `wait_until` waited for did not come within its liveness bound."""
 

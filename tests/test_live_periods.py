@@ -4,17 +4,19 @@ exactly what the same sessions record period by period, and the scheduler runs t
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import numpy as np
 import pytest
-from conftest import wait_until
+from conftest import Texts, wait_until
 
-from app.live import lanes, periods
+from app.live import lanes, periods, slot, trail
 from app.live import scheduler as scheduler_module
 from app.live import session as session_module
 from app.live.scheduler import LoopScheduler
 from app.live.session import Session
+from app.live.transport.shared import SnapshotReader, SnapshotSlots, SnapshotWriter
 from app.recording.recorder import Recorder
 from controller.params import DT
 from robot.params import SensorParams
@@ -174,3 +176,141 @@ def test_a_member_whose_lane_raises_is_reported_and_the_others_go_on(recorder):
     good._lock.release()
     good.close()
     bad.close()
+
+
+# The snapshots' numbers written by the compiled periods ---------------------------------------
+
+
+@pytest.fixture
+def slots():
+    made = SnapshotSlots.create(4)
+    yield made
+    made.close()
+    made.unlink()
+
+
+TRIAL_ONLY = ("loops", "loop_count", "trial_time")
+"""The slot's fields the periods write only in a trial."""
+NOISY = SensorParams(noise_std=0.5, drift=0.2, seed=7)
+
+
+def _published(slots, recorder, monkeypatch):
+    """The four sessions of `_sessions`, the idle one in impedance and the noisy one in
+    standalone, publishing to `slots`."""
+    writer = SnapshotWriter(slots, Texts())
+    monkeypatch.setattr(session_module.secrets, "randbits", lambda bits: 20261225)
+    made = [
+        Session(f"f{i}", "headless", robot, recorder, scheduler=ByHand(),
+                on_publish=writer.publish)
+        for i, robot in enumerate([Robot(), Robot(), Robot(), Robot(sensor=NOISY)])
+    ]  # fmt: skip
+    made[0].set_autopilot(True)
+    made[0].start_trial("v1", "dominant", loops=4)
+    made[1].set_autopilot(True)
+    made[2].set_mode("impedance")
+    made[3].set_mode("standalone")
+    made[3].set_autopilot(True)
+    return made, writer
+
+
+def test_the_periods_write_the_numbers_that_python_publishes(slots, recorder, monkeypatch):
+    """After any period, `write_numbers` leaves the slot as Python's publish of the same state
+    leaves it: the same bits in every field it writes (the disagreement and rho within 1e-12,
+    wall_time but for its clock), the others untouched, the counter two on. In a trial, out of
+    one, idle, with a noisy sensor, in all three modes, the trail's ring wrapped."""
+    sessions, writer = _published(slots, recorder, monkeypatch)
+    count = 11_000  # past 500 trail points (10 s) and past the trial's start
+    _in_batches(sessions, count, monkeypatch)
+    assert sessions[0]._trial_status == "running"
+    for session in sessions:
+        assert session._trail.ring[trail.COUNT] == trail.TRAIL_LENGTH
+        words = slots.headers.base[writer.slot_of(session.id)]
+        session._publish()
+        by_python = words.copy()
+        lane = session.begin_periods(time.perf_counter())
+        assert lane is not None and lane[lanes.SLOT] == words.ctypes.data
+        numbers = words.view(np.float64)[slot.HEADER :]
+        for name in slot.MOVING:  # made wrong, so that each must be written again
+            if session._running_trial() is not None or name not in TRIAL_ONLY:
+                numbers[slot.AT[name] : slot.AT[name] + slot.NUMBER_FIELDS[name]] = -1.25
+        now = session._loop_start + by_python.view(np.float64)[slot.HEADER + slot.AT["wall_time"]]
+        periods.write_numbers(lane, session.station.tick.table, session._clock, now)
+        session.end_periods(0)
+        by_kernel = words.copy()
+        assert by_kernel[0] == by_python[0] + 2 and (by_kernel[1:3] == by_python[1:3]).all()
+        ours = by_kernel.view(np.float64)[slot.HEADER :]
+        python = by_python.view(np.float64)[slot.HEADER :]
+        for name, size in slot.NUMBER_FIELDS.items():
+            at = slot.AT[name]
+            a, b = ours[at : at + size], python[at : at + size]
+            if name in ("disagreement", "rho", "wall_time"):
+                assert np.allclose(a, b, rtol=1e-12, atol=0, equal_nan=True), name
+            else:
+                assert a.tobytes() == b.tobytes(), (session.id, name, a, b)
+    assert {s.station.mode for s in sessions} == {"shared", "impedance", "standalone"}
+
+
+def test_a_thread_waiting_for_a_session_ends_its_batch(slots, recorder, monkeypatch):
+    """A batch with a slot runs to the statistics' window's end, hundreds of periods; a thread
+    that comes to wait for one of its sessions' locks ends it after that period."""
+    sessions, _ = _published(slots, recorder, monkeypatch)
+    session = sessions[2]  # idle: its first period needs no Python (an autopilot's plan would)
+    deadline = time.perf_counter()
+    lane = session.begin_periods(deadline)
+    assert lane is not None and lane[lanes.PERIODS] > 100
+    table = lane[None, :].copy()
+    out, left = np.zeros(lanes.OUT), np.zeros(1, dtype=np.int64)
+    session._lock.waiters[0] = 1  # as `__enter__` counts a thread
+    try:
+        ran = periods.run(table, deadline, DT, math.inf, math.inf, deadline, 0, out, left)
+    finally:
+        session._lock.waiters[0] = 0
+        session.end_periods(0)
+    assert ran == 1
+    waiter = threading.Thread(target=lambda: session.set_mode("standalone"))
+    with session._lock:
+        waiter.start()
+        wait_until(lambda: session._lock.waiting, 5.0, "the command counted as waiting")
+    waiter.join(5.0)
+    assert session.station.mode == "standalone" and not session._lock.waiting
+
+
+def test_with_slots_a_batch_runs_past_the_snapshots_which_stay_fresh(slots, recorder, monkeypatch):
+    """On a real loop thread: sessions with slots run in batches longer than PUBLISH_PERIOD, and
+    their slots' snapshots, whole and with the texts, are PUBLISH_PERIOD apart all the same."""
+    calls = []
+
+    def counted(*args):
+        ran = real(*args)
+        calls.append(ran)
+        return ran
+
+    real = periods.run
+    monkeypatch.setattr(periods, "run", counted)
+    texts = Texts()
+    writer = SnapshotWriter(slots, texts)
+    scheduler = LoopScheduler(DT)
+    sessions = [
+        Session(f"g{i}", "headless", Robot(), recorder, scheduler=scheduler,
+                on_publish=writer.publish)
+        for i in range(2)
+    ]  # fmt: skip
+    for s in sessions:
+        s.set_autopilot(True)
+    readers = [SnapshotReader(slots, writer.slot_of(s.id), s.id) for s in sessions]
+    reader_ids = dict(zip(readers, (s.id for s in sessions), strict=True))
+    seen: list[set[int]] = [set(), set()]
+    end = time.perf_counter() + 2.0
+    while time.perf_counter() < end:
+        for reader, steps in zip(readers, seen, strict=True):
+            texts.give(reader, reader_ids[reader])
+            read = reader.read()
+            assert read is not None and read.autopilot and read.id == reader_ids[reader]
+            steps.add(read.steps)
+            assert time.perf_counter() - read.wall_time - sessions[0]._loop_start < 0.2
+        time.sleep(0.002)
+    for s in sessions:
+        s.close()
+    assert max(calls) > 2 * math.ceil(session_module.PUBLISH_PERIOD / DT)
+    for steps in seen:  # 2 s of snapshots 15 ms apart
+        assert len(steps) > 0.5 * 2.0 / session_module.PUBLISH_PERIOD

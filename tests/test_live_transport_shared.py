@@ -12,12 +12,11 @@ import os
 import signal
 import time
 from pathlib import Path
-from typing import Any
 
 import httpx
 import numpy as np
 import pytest
-from conftest import wait_until
+from conftest import Texts, wait_until
 
 from app.live.scheduler import LoopScheduler
 from app.live.session import PUBLISH_PERIOD, Session
@@ -48,20 +47,6 @@ def slots():
     slots.unlink()
 
 
-class Texts:
-    """What a writer sends, kept as the servers' listener would."""
-
-    def __init__(self) -> None:
-        self.sent: list[tuple[str, int, dict[str, Any]]] = []
-
-    def __call__(self, session_id: str, version: int, values: dict[str, Any]) -> None:
-        self.sent.append((session_id, version, values))
-
-    def give(self, reader: SnapshotReader) -> None:
-        for _, version, values in self.sent:
-            reader.offer_texts(version, values)
-
-
 @pytest.fixture
 def session(slots):
     """A session publishing to `slots`, stepped by hand (not by a loop thread)."""
@@ -74,6 +59,8 @@ def session(slots):
         on_publish=writer.publish,
     )  # fmt: skip
     scheduler.remove(session)
+    with session._lock:  # a batch of its periods under way ends for it
+        pass
     yield session, writer, texts
     session.close()
     recorder.close()

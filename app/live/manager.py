@@ -83,7 +83,7 @@ class SessionManager(SessionRegistry[Session]):
         arm: Arm | None = None,
         stall_bound: float = math.inf,
         phase: float = 0.0,
-        on_publish: Callable[[Snapshot], None] | None = None,
+        on_publish: Callable[[Snapshot], int | None] | None = None,
     ) -> None:
         if not (isinstance(cap, int) and 1 <= cap <= 64):
             raise ParameterError(f"session cap = {cap!r} is out of range [1, 64]")

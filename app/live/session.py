@@ -20,7 +20,7 @@ through `RemoteSession` (app.live.transport.proxies).
     session.set_autopilot(on)   # a simulated volunteer pushes instead of the handle
     session.halt(reason)        # the watchdog's stop: the robot at rest, stopped until recover
     session.ee_home: np.ndarray # where the robot starts and a reset returns it (m, (3,))
-    session.snapshot() -> Snapshot  # latest state, published every PUBLISH_PERIOD
+    session.snapshot() -> Snapshot  # latest state, published every PUBLISH_PERIOD (see below)
     session.close()
 
 Commands raise `SessionError` (a ValueError) with a message meant for the user, e.g. a mode
@@ -31,10 +31,17 @@ Threads: the loop thread steps the session once per period (`tick`, the `Periodi
 app.live.scheduler), or many periods at once (`begin_periods`, `end_periods`: app.live.periods).
 Every command takes the session's lock for microseconds; the loop thread takes it for one
 control step or one batch of periods at a time, so a command lands between two steps (a
-waiting one makes the next period a single step, `_SessionLock`). The loop never
-waits on a browser or on the disk: views read `snapshot()`, and a running trial's rows go in
-blocks of `FLUSH_STEPS` to the recorder's queue (app.recording.recorder), which writes them to
-SQLite.
+waiting one ends the batch after its period and makes the next period a single step,
+`_SessionLock`). The loop never waits on a browser or on the disk: views read `snapshot()`,
+and a running trial's rows go in blocks of `FLUSH_STEPS` to the recorder's queue
+(app.recording.recorder), which writes them to SQLite.
+
+Snapshots: built in Python (`_publish`) after each command, at the statistics' window's end
+(RTF_WINDOW, app.live.stats), after a trial's end and its metrics, and PUBLISH_PERIOD apart
+otherwise. A session that publishes to a slot (its `on_publish` gives one: a loop process's,
+app.live.transport.shared) has the compiled periods write the numbers that move into the slot
+PUBLISH_PERIOD apart instead (app.live.periods), and its batches run to the window's end; its
+own `snapshot()` is then the last one built in Python, and the slot holds the newer numbers.
 """
 
 from __future__ import annotations
@@ -73,8 +80,9 @@ if TYPE_CHECKING:  # a type only: the real arm's loop process never loads the co
 
 KINDS = ("viewer", "headless")
 FLUSH_STEPS = 100
-"""Rows handed to the recorder at a time (0.1 s at 1 kHz), or a few more: the rows of a batch of
-periods (app.live.periods) go on in the block, which holds twice as many, until the batch ends."""
+"""Rows handed to the recorder at a time (0.1 s at 1 kHz), or up to twice as many: the rows of a
+batch of periods (app.live.periods) go on in the block, which holds twice as many, until the
+batch ends (at the latest when the block is full)."""
 PUBLISH_PERIOD = 0.015
 """Wall time (s) between two snapshots."""
 PUBLISH_PHASES = (0.0, 0.25, 0.5, 0.75)
@@ -100,11 +108,13 @@ class Session:
         spring: ForearmSpring | None = None,
         on_close: Callable[[Session], None] | None = None,
         scheduler: LoopScheduler | None = None,
-        on_publish: Callable[[Snapshot], None] | None = None,
+        on_publish: Callable[[Snapshot], int | None] | None = None,
     ) -> None:
         """`scheduler` steps the session (its manager's); None: a loop of its own. `on_publish`
         is given each snapshot as it is published (under the session's lock; a loop process
-        writes it to shared memory, app.live.transport.shared)."""
+        writes it to shared memory, app.live.transport.shared), and returns the address of the
+        slot (app.live.slot) where the compiled periods may write the numbers of the next
+        snapshots, or None (0): those are published in Python, PUBLISH_PERIOD apart."""
         if kind not in KINDS:
             raise SessionError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
         if params is not None and params.dt != DT:
@@ -144,6 +154,9 @@ class Session:
         """Rows of the running trial not yet handed to the recorder (the first `_filled`)."""
         self._filled = 0
         self._metrics: dict[str, Any] | None = None
+        self._stale = False
+        """Whether the state changed in a way no command published (a trial's end, its
+        metrics): the next `after_burst` publishes."""
         # What the loop thread keeps besides the station.
         self._steps = 0
         self._loop_start = time.perf_counter()
@@ -315,8 +328,8 @@ class Session:
             self._publish()
 
     def snapshot(self) -> Snapshot:
-        """The latest published state: a new one each publish (every PUBLISH_PERIOD and after
-        each command)."""
+        """The latest state published in Python: a new one each publish (every PUBLISH_PERIOD,
+        or with a slot, at least every RTF_WINDOW; and after each command)."""
         return self._snapshot
 
     def state(self, names: tuple[str, ...]) -> dict[str, Any]:
@@ -381,10 +394,12 @@ class Session:
             self._lock.release()
 
     def after_burst(self, now: float) -> None:
-        """The statistics and, every PUBLISH_PERIOD, the snapshot."""
-        self._stats.update(now)
-        if now >= self._next_publish:
+        """The statistics and, every PUBLISH_PERIOD unless the compiled periods wrote it, at
+        the statistics' window's end and after a change that no command published, the
+        snapshot."""
+        if self._stats.update(now) or self._stale or now >= self._next_publish:
             with self._lock:
+                self._stale = False
                 self._publish()
             phase = self._publish_phase
             self._next_publish = (math.floor((now - phase) / PUBLISH_PERIOD) + 1) * PUBLISH_PERIOD
@@ -406,6 +421,7 @@ class Session:
         trial_id = self._running_trial_id()
         self._flush_rows()
         self._trial_status = status
+        self._stale = True
         self.recorder.end_trial(trial_id, status, self.path, self._receive_end(trial_id))
 
     def _running_trial_id(self) -> int:
@@ -422,6 +438,7 @@ class Session:
                 if self._trial_id == trial_id:
                     self._metrics = metrics
                     self._trial_status = status
+                    self._stale = True
 
         return receive
 
@@ -440,6 +457,9 @@ class Session:
         lane[lanes.BUFFER], lane[lanes.BUFFER_ROWS] = trail.buffer.ctypes.data, len(trail.buffer)
         lane[lanes.RING], lane[lanes.EVERY] = trail.ring.ctypes.data, trail.every
         lane[lanes.BLOCK_ROWS], lane[lanes.COLUMNS] = self._block.shape
+        lane[lanes.WAITING] = self._lock.waiters.ctypes.data
+        self._clock[lanes.LOOP_START] = self._loop_start
+        self._clock[lanes.PUBLISH_EVERY] = PUBLISH_PERIOD
         return lane
 
     def _next_lane(self, deadline: float) -> np.ndarray | None:
@@ -476,15 +496,19 @@ class Session:
             tick.f_person[:] = self._f_person
         if trial is not None:
             clock[lanes.FILLED] = self._filled
-        # through the first period due at or after the next snapshot's time (within 1e-6 of a
+        clock[lanes.STEPS], clock[lanes.NEXT_PUBLISH] = self._steps, self._next_publish
+        # through the first period due at or after the next snapshot's time, or with a slot,
+        # which the periods write, after the statistics' window's end (within 1e-6 of a
         # period: the same instant, in floats, when the two clocks' multiples meet)
-        lane[lanes.PERIODS] = max(1, math.ceil((self._next_publish - deadline) / DT - 1e-6) + 1)
+        until = self._stats.window_end if lane[lanes.SLOT] else self._next_publish
+        lane[lanes.PERIODS] = max(1, math.ceil((until - deadline) / DT - 1e-6) + 1)
         return lane
 
     def _ran_periods(self, periods: int) -> None:
         station = self.station
         station.ran_periods(float(self._clock[lanes.T]))
         self._steps += periods
+        self._next_publish = float(self._clock[lanes.NEXT_PUBLISH])
         person = self._person
         if person is not None:
             assert station.tick is not None
@@ -631,31 +655,36 @@ class Session:
             trail=self._trail.points(),
         )
         if self._on_publish is not None:
-            self._on_publish(self._snapshot)
+            self._lane[lanes.SLOT] = self._on_publish(self._snapshot) or 0
 
 
 class _SessionLock:
     """A session's lock, which knows whether a thread waits for it (`waiting`): a batch of
     periods holds it throughout, sleeps included, so the loop thread, on a core of its own or
     above the waiting thread's priority on a shared one, would take it again at once after each
-    batch; it leaves a waiting command the next period instead (`Session.begin_periods`)."""
+    batch; it leaves a waiting command the next period instead (`Session.begin_periods`), and
+    a batch ends after the period in which a thread comes to wait (`waiters`, which the
+    compiled periods read)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._waiters: list[None] = []
-        """One entry per thread in `__enter__` (list.append and pop: atomic under the GIL)."""
+        self._count = threading.Lock()
+        self.waiters = np.zeros(1, dtype=np.int64)
+        """The threads in `__enter__`, counted under a lock of its own."""
 
     @property
     def waiting(self) -> bool:
         """Whether a thread waits for the lock (or is about to)."""
-        return bool(self._waiters)
+        return bool(self.waiters[0])
 
     def __enter__(self) -> None:
-        self._waiters.append(None)
+        with self._count:
+            self.waiters[0] += 1
         try:
             self._lock.acquire()
         finally:
-            self._waiters.pop()
+            with self._count:
+                self.waiters[0] -= 1
 
     def __exit__(self, *exc_info: object) -> None:
         self._lock.release()

@@ -73,18 +73,25 @@ class LoopStats:
         """Count from zero again, from the loop thread's next `update` (any thread)."""
         self._restart = True
 
-    def update(self, now: float) -> None:
+    @property
+    def window_end(self) -> float:
+        """Wall time (s) from which the next `update` closes the window."""
+        return self._window_start + RTF_WINDOW
+
+    def update(self, now: float) -> bool:
         """Carry out a restart, and close the window once RTF_WINDOW has passed at wall time
         `now` (s): its real-time factor and largest lateness, and the percentiles (loop
-        thread, after a burst of steps: not every step)."""
-        if self._restart:
+        thread, after a burst of steps: not every step). Returns whether the figures
+        changed (a restart, or the window closed)."""
+        restarted = self._restart
+        if restarted:
             self._restart = False
             self.hist[:] = 0
             self.book[OVERRUNS] = self.dropped = 0
             self.late_p50 = self.late_p99 = self.late_peak = 0.0
             self._open_window(now)
         if now - self._window_start < RTF_WINDOW:
-            return
+            return restarted
         book = self.book
         self.rtf = book[WINDOW_STEPS] * self.dt / (now - self._window_start)
         self.late_max = book[WINDOW_LATE_MAX]
@@ -94,6 +101,7 @@ class LoopStats:
             self.late_p50, self.late_p99 = (p50 + 1) * LATE_BIN, (p99 + 1) * LATE_BIN
         self.late_peak = max(self.late_peak, book[WINDOW_LATE_MAX])
         self._open_window(now)
+        return True
 
     def _open_window(self, now: float) -> None:
         self._window_start = now

@@ -1,18 +1,18 @@
 """The snapshots through shared memory: each session's numbers in one preallocated slot of its
-loop process's segment, written by the loop process at each publish and read by the servers
-without pickling; its strings and parameters (`TEXT_FIELDS`) go over the published pipe, and
-only when they change (app.live.transport.messages.Texts).
+loop process's segment (its layout: app.live.slot), read by the servers without pickling. The
+loop process writes all of them at each publish in Python (`SnapshotWriter`), and, between
+those, the compiled periods write the ones that move (app.live.periods's `write_numbers`,
+PUBLISH_PERIOD apart). Its strings and parameters (`TEXT_FIELDS`) go over the published pipe,
+and only when they change (app.live.transport.messages.Texts).
 
-A segment holds `cap` slots, one per session place of the loop process. A slot is a header of
-three int64 (the sequence counter, the texts' version, the session's tag) and `SLOT_FLOATS`
-float64: the scalars of `NUMBER_FIELDS` in their order, then each vector, then the trail's
-length and its points (TRAIL_LENGTH x 3, oldest first).
+A segment holds `cap` slots, one per session place of the loop process.
 
-Tears: a slot has one writer at a time (its session's lock is held at every publish) and a
-seqlock: the writer makes the counter odd, writes, and makes it even again; a reader copies the
-slot and keeps the copy only if the counter was the same even number before and after. The
-stores and loads are plain ones, in program order: on x86-64 (total store order) the reader
-sees them in that order; another architecture would need fences here.
+Tears: a slot has one writer at a time (its session's lock is held at every publish and through
+every batch of compiled periods) and a seqlock: the writer makes the counter odd, writes, and
+makes it even again; a reader copies the slot and keeps the copy only if the counter was the
+same even number before and after. Python's stores and loads are plain ones, in program order,
+and the compiled writer's are held in that order by fences: on x86-64 (total store order) the
+reader sees them in that order; another architecture would need the reader's fences too.
 
 The servers create the segment (`SnapshotSlots.create`) before they start the loop process,
 which attaches to it by name; they unlink it when the loop process has ended. Should they die
@@ -37,32 +37,14 @@ from typing import Any
 
 import numpy as np
 
+from app.live.slot import AT, HEAD_WORDS, HEADER, NUMBER_FIELDS, SLOT_BYTES, SLOT_FLOATS
 from app.live.snapshot import SNAPSHOT_FIELDS, Snapshot, jsonable
-from app.live.trail import TRAIL_LENGTH
 from app.loop.samples import FACTOR_COLUMNS
 from app.recording.recorder import finite_or_none
 
-NUMBER_FIELDS: dict[str, int] = {
-    "autopilot": 1, "trial_id": 1, "loops": 1, "loop_count": 1, "trial_loops": 1,
-    "trial_time": 1, "t": 1, "handle_active": 1, "rho": 1, "s_near": 1, "eta_h": 1, "eta_r": 1,
-    "eta_s": 1, "eta_exec": 1, "disagreement": 1, "safety_ok": 1, "rtf": 1, "overruns": 1,
-    "dropped": 1, "late_max_ms": 1, "late_p50_ms": 1, "late_p99_ms": 1, "late_peak_ms": 1,
-    "steps": 1, "wall_time": 1, "recording": 1, "closed": 1,
-    "q": 7, "x": 3, "handle": 3, "f_person": 3, "f": 3, "v_h": 3, "v_r": 3, "v_s": 3, "x_d": 3,
-    "factors": len(FACTOR_COLUMNS), "trail": 1 + 3 * TRAIL_LENGTH,
-}  # fmt: skip
-"""The snapshot's numeric fields and the floats each takes in a slot, scalars first (None as
-NaN, booleans as 0 or 1; `factors` in FACTOR_COLUMNS order; `trail` its length, then its
-points)."""
 TEXT_FIELDS = tuple(name for name in SNAPSHOT_FIELDS if name not in NUMBER_FIELDS)
 """The snapshot's other fields (ids, labels, messages, the parameters, the path, the metrics):
 sent over the pipe when they change."""
-SLOT_FLOATS = sum(NUMBER_FIELDS.values())
-HEADER = 3
-"""int64 at the head of a slot: the sequence counter, the texts' version, the session's tag."""
-SLOT_BYTES = 8 * (HEADER + SLOT_FLOATS)
-HEAD_WORDS = HEADER + SLOT_FLOATS - NUMBER_FIELDS["trail"]
-"""Words of a slot before its trail: every field but the trail (`SnapshotReader.fields`)."""
 READ_TRIES = 1000
 """Reads of a slot a reader tries before it gives up (a writer stuck mid-write)."""
 
@@ -79,10 +61,6 @@ _HINTS = typing.get_type_hints(Snapshot)
 _OPTIONAL = frozenset(n for n in _SCALAR_FIELDS if type(None) in typing.get_args(_HINTS[n]))
 _INTS = frozenset(n for n in _SCALAR_FIELDS if int in (_HINTS[n], *typing.get_args(_HINTS[n])))
 _BOOLS = frozenset(n for n in _SCALAR_FIELDS if _HINTS[n] is bool)
-_AT = dict(
-    zip(NUMBER_FIELDS, itertools.accumulate(NUMBER_FIELDS.values(), initial=0), strict=False)
-)
-"""Where each numeric field starts in a slot's numbers (the sums' last, the total, left out)."""
 SEGMENT_PREFIX = "pbsc-"
 """The segments are named SEGMENT_PREFIX + the creator's PID + "-" + a count."""
 SHM_FOLDER = Path("/dev/shm")
@@ -123,6 +101,8 @@ class SnapshotSlots:
         """(cap, HEADER) int64: each slot's counter, texts' version and tag."""
         self.data = words.view(np.float64)[:, HEADER:]
         """(cap, SLOT_FLOATS) float64: each slot's numbers."""
+        self.addresses = [words.ctypes.data + slot * SLOT_BYTES for slot in range(cap)]
+        """Each slot's address in this process."""
 
     @classmethod
     def create(cls, cap: int) -> SnapshotSlots:
@@ -167,16 +147,17 @@ class SnapshotWriter:
         """The slot of a session that has published."""
         return self._taken[session_id]
 
-    def publish(self, snapshot: Snapshot) -> None:
+    def publish(self, snapshot: Snapshot) -> int:
         """Write `snapshot` to its session's slot (taken at its first publish, given back at
         its last, the closed one; after that, nothing is written); its texts sent first if they
-        changed (but for the closed one's). Allocates only the texts' tuple and the scalars'
-        list."""
+        changed (but for the closed one's). Returns the address of the slot's words, where the
+        session's compiled periods write its next numbers (0 once given back). Allocates only
+        the texts' tuple and the scalars' list."""
         session_id = snapshot.id
         slot = self._taken.get(session_id)
         if slot is None:
             if snapshot.closed:  # a stop or a command after its end: nothing left to show
-                return
+                return 0
             with self._lock:
                 slot = self._taken[session_id] = self._free.pop()
         texts = tuple(getattr(snapshot, name) for name in TEXT_FIELDS)
@@ -198,6 +179,8 @@ class SnapshotWriter:
             with self._lock:
                 del self._taken[session_id], self._texts[session_id]
                 self._free.append(slot)
+            return 0
+        return self._slots.addresses[slot]
 
 
 class SnapshotReader:
@@ -255,7 +238,7 @@ class SnapshotReader:
         data = head[HEADER:].view(np.float64).tolist()
         values: dict[str, Any] = {}
         for name in names:
-            at = _AT.get(name)
+            at = AT.get(name)
             if at is None:
                 values[name] = jsonable(texts[name])
                 continue
@@ -267,7 +250,7 @@ class SnapshotReader:
             else:
                 value = data[at : at + size]
             values[name] = finite_or_none(value)
-        return data[_AT["wall_time"]], values
+        return data[AT["wall_time"]], values
 
     def _texts_of(self, version: int, tag: int) -> dict[str, Any] | None:
         """The texts of `version` for numbers tagged `tag`, older versions dropped; None if
@@ -297,15 +280,15 @@ class SnapshotReader:
 
 def _encode(snapshot: Snapshot, data: np.ndarray) -> None:
     """The snapshot's numbers into a slot's `data`, in NUMBER_FIELDS order."""
-    data[: _AT[_ARRAY_FIELDS[0]]] = [
+    data[: AT[_ARRAY_FIELDS[0]]] = [
         math.nan if value is None else value for value in _scalars_of(snapshot)
     ]
-    data[_AT[_ARRAY_FIELDS[0]] : _AT["factors"]] = np.concatenate(_arrays_of(snapshot))
+    data[AT[_ARRAY_FIELDS[0]] : AT["factors"]] = np.concatenate(_arrays_of(snapshot))
     factors = snapshot.factors
-    data[_AT["factors"] : _AT["trail"]] = [factors[column] for column in FACTOR_COLUMNS]
+    data[AT["factors"] : AT["trail"]] = [factors[column] for column in FACTOR_COLUMNS]
     trail = snapshot.trail
-    data[_AT["trail"]] = len(trail)
-    data[_AT["trail"] + 1 : _AT["trail"] + 1 + trail.size] = trail.ravel()
+    data[AT["trail"]] = len(trail)
+    data[AT["trail"] + 1 : AT["trail"] + 1 + trail.size] = trail.ravel()
 
 
 def _decode(data: np.ndarray, texts: dict[str, Any]) -> Snapshot:
@@ -314,10 +297,10 @@ def _decode(data: np.ndarray, texts: dict[str, Any]) -> Snapshot:
     for name, value in zip(_SCALAR_FIELDS, data[: len(_SCALAR_FIELDS)].tolist(), strict=True):
         values[name] = _scalar(name, value)
     for name in _ARRAY_FIELDS:
-        values[name] = data[_AT[name] : _AT[name] + NUMBER_FIELDS[name]].copy()
-    factors = data[_AT["factors"] : _AT["trail"]].tolist()
+        values[name] = data[AT[name] : AT[name] + NUMBER_FIELDS[name]].copy()
+    factors = data[AT["factors"] : AT["trail"]].tolist()
     values["factors"] = dict(zip(FACTOR_COLUMNS, factors, strict=True))
-    at, count = _AT["trail"], int(data[_AT["trail"]])
+    at, count = AT["trail"], int(data[AT["trail"]])
     values["trail"] = data[at + 1 : at + 1 + 3 * count].reshape(count, 3).copy()
     return Snapshot(**values)
 
