@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from conftest import Texts, wait_until
 
+from app.live import lanes, periods
 from app.live.scheduler import LoopScheduler
 from app.live.session import PUBLISH_PERIOD, Session
 from app.live.snapshot import SNAPSHOT_FIELDS, Snapshot, to_json
@@ -31,6 +32,7 @@ from app.live.transport.shared import (
     SnapshotSlots,
     SnapshotWriter,
 )
+from app.loop.tick import F, Q, X
 from app.recording.recorder import Recorder
 from app.tools.harness import DemoOptions, start_demo
 from controller.params import DT
@@ -218,6 +220,51 @@ def test_a_reader_never_sees_a_torn_snapshot(session, slots):
         stop.set()
         child.join(10)
     assert len(seen) >= 100 and len(heads) >= 100  # it read while the writer wrote
+
+
+def test_a_reader_never_sees_a_torn_write_of_the_compiled_periods(session, slots):
+    """As above, the writer the compiled periods' `write_numbers`: in another process, the
+    session's arrays all set to k, then written, k after k; every read holds one k."""
+    session, writer, texts = session
+    lane = session.begin_periods(time.perf_counter())
+    assert lane is not None and lane[lanes.SLOT]
+    tick, clock = session.station.tick, session._clock
+    stop = multiprocessing.get_context("fork").Event()
+
+    def write() -> None:
+        k = FIRST
+        while not stop.is_set():
+            k += 1
+            for array in (tick.values, tick.inputs, session._trail.buffer,
+                          *(tick._arrays[slot] for slot in (X, Q, F))):  # fmt: skip
+                array[...] = k
+            clock[lanes.T] = k
+            periods.write_numbers(lane, tick.table, clock, float(k))
+
+    child = multiprocessing.get_context("fork").Process(target=write, daemon=True)
+    child.start()
+    reader = SnapshotReader(slots, writer.slot_of(session.id), session.id)
+    texts.give(reader)
+    try:
+        seen = set()
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end or len(seen) < 100:
+            read = reader.read()
+            assert read is not None
+            k = read.t
+            if k < FIRST:  # the session's own, before the writer's first
+                continue
+            seen.add(k)
+            factors = np.array(list(read.factors.values()))
+            vectors = (read.q, read.x, read.f, read.f_person, read.v_h, read.v_s, read.x_d,
+                       read.trail, factors, np.array([read.eta_s]))  # fmt: skip
+            for vector in vectors:
+                assert (vector == k).all(), (k, vector)
+    finally:
+        stop.set()
+        child.join(10)
+        session.end_periods(0)
+    assert len(seen) >= 100  # it read while the writer wrote
 
 
 def test_a_slot_another_session_took_is_not_read_as_the_first_one():
