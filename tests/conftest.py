@@ -81,6 +81,17 @@ def wait_until(predicate: Callable[[], T], timeout: float, what: str, period: fl
     return value
 
 
+@pytest.fixture
+def slots() -> Iterator[Any]:
+    """A segment of 4 snapshot slots (app.live.transport.shared), removed after the test."""
+    from app.live.transport.shared import SnapshotSlots
+
+    made = SnapshotSlots.create(4)
+    yield made
+    made.close()
+    made.unlink()
+
+
 class Texts:
     """What a snapshot writer sends (app.live.transport.shared), kept as the servers' listener
     would."""

@@ -1,5 +1,7 @@
 """Many periods in one compiled call (app/live/periods.py): sessions stepped in batches record
-exactly what the same sessions record period by period, and the scheduler runs them so."""
+exactly what the same sessions record period by period, and the scheduler runs them so; with
+slots, the periods write the snapshots' numbers that Python would publish, and a thread that
+waits for a session ends its batch."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from app.live import scheduler as scheduler_module
 from app.live import session as session_module
 from app.live.scheduler import LoopScheduler
 from app.live.session import Session
-from app.live.transport.shared import SnapshotReader, SnapshotSlots, SnapshotWriter
+from app.live.transport.shared import SnapshotReader, SnapshotWriter
 from app.recording.recorder import Recorder
 from controller.params import DT
 from robot.params import SensorParams
@@ -123,16 +125,23 @@ def test_a_session_whose_period_needs_python_offers_no_lane(recorder, monkeypatc
     idle._lock.release()
 
 
-def test_the_scheduler_steps_autopilot_sessions_in_batches(recorder, monkeypatch):
-    calls = []
+@pytest.fixture
+def batches(monkeypatch):
+    """The periods of each compiled call (`periods.run`) from here on."""
+    ran_in: list[int] = []
+    real = periods.run
 
     def counted(*args):
         ran = real(*args)
-        calls.append(ran)
+        ran_in.append(ran)
         return ran
 
-    real = periods.run
     monkeypatch.setattr(periods, "run", counted)
+    return ran_in
+
+
+def test_the_scheduler_steps_autopilot_sessions_in_batches(recorder, batches):
+    calls = batches
     scheduler = LoopScheduler(DT)
     sessions = [
         Session(f"d{i}", "headless", Robot(), recorder, scheduler=scheduler) for i in range(2)
@@ -179,14 +188,6 @@ def test_a_member_whose_lane_raises_is_reported_and_the_others_go_on(recorder):
 
 
 # The snapshots' numbers written by the compiled periods ---------------------------------------
-
-
-@pytest.fixture
-def slots():
-    made = SnapshotSlots.create(4)
-    yield made
-    made.close()
-    made.unlink()
 
 
 TRIAL_ONLY = ("loops", "loop_count", "trial_time")
@@ -275,18 +276,10 @@ def test_a_thread_waiting_for_a_session_ends_its_batch(slots, recorder, monkeypa
     assert session.station.mode == "standalone" and not session._lock.waiting
 
 
-def test_with_slots_a_batch_runs_past_the_snapshots_which_stay_fresh(slots, recorder, monkeypatch):
+def test_with_slots_a_batch_runs_past_the_snapshots_which_stay_fresh(slots, recorder, batches):
     """On a real loop thread: sessions with slots run in batches longer than PUBLISH_PERIOD, and
     their slots' snapshots, whole and with the texts, are PUBLISH_PERIOD apart all the same."""
-    calls = []
-
-    def counted(*args):
-        ran = real(*args)
-        calls.append(ran)
-        return ran
-
-    real = periods.run
-    monkeypatch.setattr(periods, "run", counted)
+    calls = batches
     texts = Texts()
     writer = SnapshotWriter(slots, texts)
     scheduler = LoopScheduler(DT)

@@ -1,9 +1,11 @@
 """The snapshots through shared memory: a session's snapshot reads back field for field, its
-texts go only when they change, a reader never sees a torn slot, a slot freed by a session's end
-is not read as that session's, and no segment outlives its loop processes."""
+texts go only when they change, a reader never sees a torn slot (Python's writes or the compiled
+periods'), a slot freed by a session's end is not read as that session's, and no segment
+outlives its loop processes."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -11,6 +13,7 @@ import multiprocessing
 import os
 import signal
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import httpx
@@ -39,14 +42,6 @@ from controller.params import DT
 from robot.robot import Robot
 
 SHM = Path("/dev/shm")
-
-
-@pytest.fixture
-def slots():
-    slots = SnapshotSlots.create(2)
-    yield slots
-    slots.close()
-    slots.unlink()
 
 
 @pytest.fixture
@@ -173,27 +168,37 @@ FIRST = 10**6
 """The writer's first k, above any step count of the session's own snapshot."""
 
 
+@contextlib.contextmanager
+def written_in_another_process(write: Callable[[int], None]) -> Iterator[None]:
+    """`write(k)` for k = FIRST + 1, FIRST + 2, ... as fast as it goes, in a forked process,
+    while the block runs."""
+    stop = multiprocessing.get_context("fork").Event()
+
+    def loop() -> None:
+        k = FIRST
+        while not stop.is_set():
+            k += 1
+            write(k)
+
+    child = multiprocessing.get_context("fork").Process(target=loop, daemon=True)
+    child.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        child.join(10)
+
+
 def test_a_reader_never_sees_a_torn_snapshot(session, slots):
     """A writer in another process rewrites the slot as fast as it can, every number of
     publish k equal to k; every read, each a whole copy (or its head: `fields`), holds one k
     throughout."""
     session, writer, texts = session
     base = session.snapshot()
-    slot = writer.slot_of(session.id)
-    stop = multiprocessing.get_context("fork").Event()
-
-    def write() -> None:
-        k = FIRST
-        while not stop.is_set():
-            k += 1
-            writer.publish(patterned(base, k))
-
-    child = multiprocessing.get_context("fork").Process(target=write, daemon=True)
-    child.start()
-    reader = SnapshotReader(slots, slot, session.id)
+    reader = SnapshotReader(slots, writer.slot_of(session.id), session.id)
     texts.give(reader)
-    try:
-        seen, heads = set(), set()
+    seen, heads = set(), set()
+    with written_in_another_process(lambda k: writer.publish(patterned(base, k))):
         end = time.monotonic() + 3.0
         while time.monotonic() < end or len(seen) < 100 or len(heads) < 100:
             read = reader.read()
@@ -216,9 +221,6 @@ def test_a_reader_never_sees_a_torn_snapshot(session, slots):
                 assert values["t"] == wall_time == float(k)
                 assert values["x"] == values["x_d"] == [float(k)] * 3, k
                 assert values["q"] == [float(k)] * 7, k
-    finally:
-        stop.set()
-        child.join(10)
     assert len(seen) >= 100 and len(heads) >= 100  # it read while the writer wrote
 
 
@@ -229,40 +231,31 @@ def test_a_reader_never_sees_a_torn_write_of_the_compiled_periods(session, slots
     lane = session.begin_periods(time.perf_counter())
     assert lane is not None and lane[lanes.SLOT]
     tick, clock = session.station.tick, session._clock
-    stop = multiprocessing.get_context("fork").Event()
+    arrays = (tick.values, tick.inputs, session._trail.buffer,
+              *(tick._arrays[slot] for slot in (X, Q, F)))  # fmt: skip
 
-    def write() -> None:
-        k = FIRST
-        while not stop.is_set():
-            k += 1
-            for array in (tick.values, tick.inputs, session._trail.buffer,
-                          *(tick._arrays[slot] for slot in (X, Q, F))):  # fmt: skip
-                array[...] = k
-            clock[lanes.T] = k
-            periods.write_numbers(lane, tick.table, clock, float(k))
+    def write(k: int) -> None:
+        for array in arrays:
+            array[...] = k
+        clock[lanes.T] = k
+        periods.write_numbers(lane, tick.table, clock, float(k))
 
-    child = multiprocessing.get_context("fork").Process(target=write, daemon=True)
-    child.start()
     reader = SnapshotReader(slots, writer.slot_of(session.id), session.id)
     texts.give(reader)
+    seen = set()
     try:
-        seen = set()
-        end = time.monotonic() + 3.0
-        while time.monotonic() < end or len(seen) < 100:
-            read = reader.read()
-            assert read is not None
-            k = read.t
-            if k < FIRST:  # the session's own, before the writer's first
-                continue
-            seen.add(k)
-            factors = np.array(list(read.factors.values()))
-            vectors = (read.q, read.x, read.f, read.f_person, read.v_h, read.v_s, read.x_d,
-                       read.trail, factors, np.array([read.eta_s]))  # fmt: skip
-            for vector in vectors:
-                assert (vector == k).all(), (k, vector)
+        with written_in_another_process(write):
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end or len(seen) < 100:
+                read = reader.read()
+                assert read is not None
+                if read.t >= FIRST:  # not the session's own, before the writer's first
+                    seen.add(read.t)
+                    numbers = [read.q, read.x, read.f, read.f_person, read.v_h, read.v_s]
+                    numbers += [read.x_d, read.trail, [*read.factors.values(), read.eta_s]]
+                    for vector in numbers:
+                        assert (np.asarray(vector) == read.t).all(), (read.t, vector)
     finally:
-        stop.set()
-        child.join(10)
         session.end_periods(0)
     assert len(seen) >= 100  # it read while the writer wrote
 
