@@ -357,11 +357,15 @@ class Session:
     # The loop thread (app.live.scheduler.Periodic) ------------------------------------------
 
     def tick(self, late: float) -> None:
-        """One scheduled control step that starts `late` s after its deadline."""
-        with self._lock:
+        """One scheduled control step that starts `late` s after its deadline. The loop thread
+        takes the lock uncounted: it waits for no batch (`_SessionLock`)."""
+        self._lock.acquire()
+        try:
             if self._stop.is_set():
                 return
             self._step()
+        finally:
+            self._lock.release()
         self._stats.step(late)
 
     def drop(self, periods: int) -> None:
