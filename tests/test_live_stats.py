@@ -14,9 +14,11 @@ def test_percentiles_rtf_and_overruns_of_a_known_sequence():
     # 50 steps 0.05 ms late (bin 0), 49 at 0.25 ms (bin 2), one at 5 ms (bin 50, an overrun).
     for late in [0.05e-3] * 50 + [0.25e-3] * 49 + [5e-3]:
         stats.step(late)
-    stats.update(RTF_WINDOW - 0.01)
+    assert stats.window_end == RTF_WINDOW
+    assert not stats.update(RTF_WINDOW - 0.01), "the figures unchanged"
     assert stats.rtf == 1.0 and stats.late_p99 == 0.0, "nothing before the window closes"
-    stats.update(RTF_WINDOW)
+    assert stats.update(RTF_WINDOW), "the window closed"
+    assert stats.window_end == 2 * RTF_WINDOW
     assert stats.overruns == 1
     assert stats.rtf == pytest.approx(100 * DT / RTF_WINDOW)  # 0.2
     assert stats.late_max == 5e-3 and stats.late_peak == 5e-3
@@ -53,7 +55,7 @@ def test_restart_zeroes_everything_at_the_next_update():
     stats.update(0.5)
     stats.restart()
     assert stats.overruns == 1 and stats.dropped == 7, "carried out by the loop thread, later"
-    stats.update(0.6)
+    assert stats.update(0.6), "the figures restarted"
     assert stats.overruns == stats.dropped == 0
     assert stats.late_p50 == stats.late_p99 == stats.late_peak == 0.0
     stats.step(0.05e-3)
