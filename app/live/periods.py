@@ -202,7 +202,7 @@ def write_numbers(lane, table, clock, now):
     hand = a1(table, HAND) if lane[L.AUTOPILOT] else x
     constants = a1(table, LAW_CONSTANTS)
     if lane[L.COUNTER]:  # a trial runs
-        loops = carray(f8_pointer(lane[L.COUNTER]), (LOOPS + 1,))[LOOPS]
+        loops = carray(f8_pointer(lane[L.COUNTER]), (COUNTER,))[LOOPS]
         data[_LOOPS] = loops
         data[_LOOP_COUNT] = max(0.0, min(data[_TRIAL_LOOPS], math.floor(loops)))
         data[_TRIAL_TIME] = clock[L.T] - clock[L.TRIAL_T0]
@@ -214,7 +214,7 @@ def write_numbers(lane, table, clock, now):
         data[_S_NEAR + k] = values[S_NEAR + k]
     data[_DISAGREEMENT] = _disagreement(values[V_H : V_H + 3], values[V_S : V_S + 3])
     data[_SAFETY_OK] = 1.0 if a1(table, REFLEX)[OK] != 0.0 else 0.0
-    data[_OVERRUNS] = carray(f8_pointer(lane[L.BOOK]), (OVERRUNS + 1,))[OVERRUNS]
+    data[_OVERRUNS] = carray(f8_pointer(lane[L.BOOK]), (BOOK,))[OVERRUNS]
     data[_STEPS] = clock[L.STEPS]
     data[_WALL_TIME] = now - clock[L.LOOP_START]
     for i in range(7):
@@ -228,7 +228,7 @@ def write_numbers(lane, table, clock, now):
         data[_V_H + k] = values[V_H + k]
     for k in range(_FACTOR_COUNT):
         data[_FACTORS + k] = values[FACTORS_H + k]
-    ring = carray(i8_pointer(lane[L.RING]), (COUNT + 1,))
+    ring = carray(i8_pointer(lane[L.RING]), (RING,))
     points = carray(f8_pointer(lane[L.BUFFER]), (lane[L.BUFFER_ROWS], 3))
     count, rows = ring[COUNT], lane[L.BUFFER_ROWS]
     data[_TRAIL] = count
