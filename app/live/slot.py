@@ -31,9 +31,10 @@ MOVING = ("loops", "loop_count", "trial_time", "t", "rho", "s_near", "eta_h", "e
           "eta_exec", "disagreement", "safety_ok", "overruns", "steps", "wall_time", "q", "x",
           "handle", "f_person", "f", "v_h", "v_r", "v_s", "x_d", "factors", "trail")  # fmt: skip
 """The fields the compiled periods write (loops, loop_count and trial_time only in a trial),
-as `Session._publish` computes them; the others change only with a command, a trial's end, the
-recorder's answer or the statistics' window (app.live.stats), each followed by a publish in
-Python, which writes them all."""
+as `Session._publish` computes them. The others change with a command, a trial's end or its
+metrics, each followed by a publish in Python, which writes them all; the statistics (rtf, the
+lateness figures, dropped) and the recorder's state are published with those and at each end
+of the statistics' window (RTF_WINDOW, app.live.stats)."""
 SLOT_FLOATS = sum(NUMBER_FIELDS.values())
 HEADER = 3
 """int64 at the head of a slot: the sequence counter, the texts' version, the session's tag."""
