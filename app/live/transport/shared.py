@@ -119,7 +119,9 @@ class SnapshotSlots:
         return cls(shared_memory.SharedMemory(name), cap)
 
     def close(self) -> None:
-        """Unmap it here (the views first: a mapping with live views cannot close)."""
+        """Unmap it here (the views first: a mapping with live views cannot close), once every
+        session publishing to it has closed: the compiled periods write through a slot's
+        address, which keeps no view (the loop process closes its sessions first)."""
         del self.headers, self.data
         self.memory.close()
 
