@@ -43,6 +43,7 @@ from app.live import lanes as L
 from app.live.slot import AT, HEADER, SLOT_FLOATS
 from app.live.stats import BOOK, LATE_BINS, OVERRUNS, count_step
 from app.live.trail import COUNT, NEXT, RING, keep
+from app.loop import compiled
 from app.loop.compiled import CX, CY, CZ, DILATION, ETA_H, FACTORS_H, RADIUS, RHO_MIN, V_H, V_S, X_D
 from app.loop.person import plan_is_due
 from app.loop.samples import FACTOR_COLUMNS
@@ -244,16 +245,9 @@ def write_numbers(lane, table, clock, now):
 def _disagreement(v_h, v_s):
     """100 angle(v_h, v_s) / pi (%), NaN (the slot's None) when either command is zero
     (app.live.session's `_disagreement`)."""
-    h = math.sqrt(v_h[0] * v_h[0] + v_h[1] * v_h[1] + v_h[2] * v_h[2])
-    s = math.sqrt(v_s[0] * v_s[0] + v_s[1] * v_s[1] + v_s[2] * v_s[2])
-    if h < EPS or s < EPS:
+    if compiled._norm(v_h) < EPS or compiled._norm(v_s) < EPS:
         return math.nan
-    cx = v_h[1] * v_s[2] - v_h[2] * v_s[1]
-    cy = v_h[2] * v_s[0] - v_h[0] * v_s[2]
-    cz = v_h[0] * v_s[1] - v_h[1] * v_s[0]
-    cross = math.sqrt(cx * cx + cy * cy + cz * cz)
-    dot = v_h[0] * v_s[0] + v_h[1] * v_s[1] + v_h[2] * v_s[2]
-    return 100.0 * math.atan2(cross, dot) / math.pi
+    return 100.0 * compiled._angle(v_h, v_s) / math.pi
 
 
 def _kernel(salt: int):

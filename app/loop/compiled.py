@@ -73,13 +73,19 @@ LAW_VALUES = 28
 
 
 @njit(cache=True)
-def _angle_factor(a, b, slope):
-    """exp(-slope angle(a, b)), angle(a, b) = atan2(|a x b|, a . b), as eqs. (7) and (8)."""
+def _angle(a, b):
+    """angle(a, b) = atan2(|a x b|, a . b), in [0, pi] (controller.vec.angle)."""
     ax, ay, az = a
     bx, by, bz = b
     cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
     cross = math.sqrt(cx * cx + cy * cy + cz * cz)
-    return math.exp(-slope * math.atan2(cross, ax * bx + ay * by + az * bz))
+    return math.atan2(cross, ax * bx + ay * by + az * bz)
+
+
+@njit(cache=True)
+def _angle_factor(a, b, slope):
+    """exp(-slope angle(a, b)), as eqs. (7) and (8)."""
+    return math.exp(-slope * _angle(a, b))
 
 
 @njit(cache=True)
