@@ -42,17 +42,19 @@ def recorder(tmp_path):
     recorder.close()
 
 
-def _sessions(recorder, monkeypatch, tag):
-    """An autopilot session in a trial, an autopilot session without one, an idle session, and
-    an autopilot session whose sensor draws noise and a drift (a second of them at a time)."""
+def _sessions(recorder, monkeypatch, tag, loops=2, on_publish=None):
+    """An autopilot session in a trial of `loops`, an autopilot session without one, an idle
+    session, and an autopilot session whose sensor draws noise and a drift (a second of them at
+    a time); publishing to `on_publish`."""
     monkeypatch.setattr(session_module.secrets, "randbits", lambda bits: 20261224)
-    made = [
-        Session(f"{tag}{i}", "headless", Robot(), recorder, scheduler=ByHand()) for i in range(3)
-    ]
     noisy = Robot(sensor=SensorParams(noise_std=0.5, drift=0.2, seed=7))
-    made.append(Session(f"{tag}3", "headless", noisy, recorder, scheduler=ByHand()))
+    made = [
+        Session(f"{tag}{i}", "headless", robot, recorder, scheduler=ByHand(),
+                on_publish=on_publish)
+        for i, robot in enumerate([Robot(), Robot(), Robot(), noisy])
+    ]  # fmt: skip
     made[0].set_autopilot(True)
-    made[0].start_trial("v1", "dominant", loops=2)
+    made[0].start_trial("v1", "dominant", loops=loops)
     made[1].set_autopilot(True)
     made[3].set_autopilot(True)
     return made
@@ -192,25 +194,15 @@ def test_a_member_whose_lane_raises_is_reported_and_the_others_go_on(recorder):
 
 TRIAL_ONLY = ("loops", "loop_count", "trial_time")
 """The slot's fields the periods write only in a trial."""
-NOISY = SensorParams(noise_std=0.5, drift=0.2, seed=7)
 
 
 def _published(slots, recorder, monkeypatch):
-    """The four sessions of `_sessions`, the idle one in impedance and the noisy one in
-    standalone, publishing to `slots`."""
+    """The four sessions of `_sessions`, their trial of 4 loops, the idle one in impedance and
+    the noisy one in standalone, publishing to `slots`."""
     writer = SnapshotWriter(slots, Texts())
-    monkeypatch.setattr(session_module.secrets, "randbits", lambda bits: 20261225)
-    made = [
-        Session(f"f{i}", "headless", robot, recorder, scheduler=ByHand(),
-                on_publish=writer.publish)
-        for i, robot in enumerate([Robot(), Robot(), Robot(), Robot(sensor=NOISY)])
-    ]  # fmt: skip
-    made[0].set_autopilot(True)
-    made[0].start_trial("v1", "dominant", loops=4)
-    made[1].set_autopilot(True)
+    made = _sessions(recorder, monkeypatch, "f", loops=4, on_publish=writer.publish)
     made[2].set_mode("impedance")
     made[3].set_mode("standalone")
-    made[3].set_autopilot(True)
     return made, writer
 
 
