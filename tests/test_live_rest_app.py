@@ -8,6 +8,7 @@ circle in each mode, whose stored metrics equal controller.metrics recomputed fr
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import io
 import json
 import math
@@ -216,6 +217,45 @@ def test_the_servers_own_address_keeps_the_token_on_the_way_to_the_feedback_page
     finally:
         manager.close_all()
         recorder.close()
+
+
+def test_reads_answer_while_every_worker_waits_on_a_command(app_in_thread):
+    """The reads run on the event loop, not in the threadpool (app.live.rest.sessions): with
+    every worker thread waiting on commands to a session whose lock is held, its state, the
+    sessions' list and the parameters still answer; the commands then answer too."""
+    import anyio
+    from anyio import to_thread
+
+    async def default_workers() -> int:  # the default of every event loop, the server's too
+        return int(to_thread.current_default_thread_limiter().total_tokens)
+
+    with httpx.Client(base_url=app_in_thread.base, timeout=30) as client:
+        sid = client.post("/api/sessions", json={}).json()["id"]
+        lock = app_in_thread.manager.get(sid)._lock  # held as a long step would hold it
+        workers = anyio.run(default_workers)
+        commands = workers + 4  # the last ones queue for a worker
+        lock.acquire()
+        held = True
+        try:
+            with concurrent.futures.ThreadPoolExecutor(commands) as pool:
+                posts = [
+                    pool.submit(client.post, f"/api/sessions/{sid}/mode", json={"mode": "shared"})
+                    for _ in range(commands)
+                ]
+                wait_until(lambda: lock.waiters[0] >= workers, 20.0, "the workers waiting")
+                with httpx.Client(base_url=app_in_thread.base, timeout=5) as reader:
+                    state = reader.get(f"/api/sessions/{sid}/state")
+                    assert state.status_code == 200 and state.json()["id"] == sid
+                    assert [s["id"] for s in reader.get("/api/sessions").json()] == [sid]
+                    assert reader.get("/api/params").status_code == 200
+                assert not any(post.done() for post in posts)
+                lock.release()
+                held = False
+                assert [post.result().status_code for post in posts] == [200] * commands
+        finally:
+            if held:
+                lock.release()
+            client.delete(f"/api/sessions/{sid}")
 
 
 def test_openapi_documents_the_api(http):

@@ -3,6 +3,13 @@ path, handle, trial, autopilot, recover, reset, delete) and the law's parameters
 (`/api/params`). Every body is a pydantic model with its constraints; the routes take their
 session from the dependency `SessionFor` (the session or 404). SESSION_REFUSALS: the status
 code of each of the sessions' errors.
+
+What only reads, without waiting (the dependencies, the list, a session's state from its
+loop's shared memory, the parameters' table), is `async def` and runs on the event loop; the
+commands, which wait for their session's loop, run in the threadpool. A sync route or
+dependency costs a hop to a worker thread and back, each a thread's wake-up and two handovers of
+the GIL: a GET state took about half its server CPU in those hops (docs/live.md), and it now
+answers while every worker waits on a command.
 """
 
 from __future__ import annotations
@@ -151,17 +158,19 @@ def _summary(session: SessionHandle) -> SessionSummary:
 # Dependencies -------------------------------------------------------------------------------
 
 
-def _manager(request: Request) -> Sessions:
+async def _manager(request: Request) -> Sessions:
     manager: Sessions = request.app.state.manager
     return manager
 
 
-def _session(session_id: SessionId, request: Request) -> SessionHandle:
-    """The session `session_id`; SessionNotFound (404) if there is none."""
-    return _manager(request).get(session_id)
-
-
 Manager = Annotated[Sessions, Depends(_manager)]
+
+
+async def _session(session_id: SessionId, manager: Manager) -> SessionHandle:
+    """The session `session_id`; SessionNotFound (404) if there is none."""
+    return manager.get(session_id)
+
+
 SessionFor = Annotated[SessionHandle, Depends(_session)]
 """The session of the path's `session_id`, or 404."""
 
@@ -172,12 +181,12 @@ router = APIRouter(prefix="/api")
 
 
 @router.get("/params", summary="every law parameter with its default, range and unit")
-def params_table() -> list[dict[str, Any]]:
+async def params_table() -> list[dict[str, Any]]:
     return LawParams.table()
 
 
 @router.get("/sessions", summary="live sessions")
-def list_sessions(manager: Manager) -> list[SessionSummary]:
+async def list_sessions(manager: Manager) -> list[SessionSummary]:
     return [_summary(s) for s in manager.list()]
 
 
@@ -199,7 +208,7 @@ def create_session(manager: Manager, body: CreateSession | None = None) -> dict[
     "/sessions/{session_id}/state", summary="latest state of a session",
     response_model=SessionState, responses=problems(404, 422),
 )  # fmt: skip
-def get_state(
+async def get_state(
     session: SessionFor,
     trail: Annotated[bool, Query(description="include the EE trail")] = False,
 ) -> dict[str, Any]:

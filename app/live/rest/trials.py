@@ -19,20 +19,23 @@ TRIAL_REFUSALS: dict[type[Exception], int] = {RecordingUnavailable: 503, ReadErr
 """Status code of each of the trials' errors (ReadError: the file and SQLite's reason)."""
 
 
-def _recorder(request: Request) -> RecordedTrials:
+async def _recorder(request: Request) -> RecordedTrials:
     recorder: RecordedTrials = request.app.state.recorder
     return recorder
 
 
-def _trial(trial_id: TrialId, request: Request) -> dict[str, Any]:
-    """The trial `trial_id`'s metadata; 404 if there is none."""
-    found = _recorder(request).trial(trial_id)
+RecorderOf = Annotated[RecordedTrials, Depends(_recorder)]
+
+
+def _trial(trial_id: TrialId, recorder: RecorderOf) -> dict[str, Any]:
+    """The trial `trial_id`'s metadata (read from the database, in the threadpool); 404 if
+    there is none."""
+    found = recorder.trial(trial_id)
     if found is None:
         raise HTTPException(404, f"trial_id: no trial {trial_id}")
     return found
 
 
-RecorderOf = Annotated[RecordedTrials, Depends(_recorder)]
 TrialFor = Annotated[dict[str, Any], Depends(_trial)]
 """The metadata of the path's `trial_id`, or 404."""
 
