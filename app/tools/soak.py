@@ -40,6 +40,7 @@ import time
 import urllib.error
 import urllib.request
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -301,10 +302,12 @@ async def _soak(
     seconds: float,
     viser_tabs: int,
     data: Path,
-) -> tuple[list[SessionRun], float, dict[str, Any]]:
+    cpu_parts: Callable[[], dict[str, float]],
+) -> tuple[list[SessionRun], float, dict[str, Any], dict[str, float]]:
     """Create the sessions (the first `viser_tabs` Viser tabs), drive them for `seconds`, time
-    the exports (`_time_exports`), stop their trials; (runs, wall s, exports). Their feedback
-    streams are read unless `viser_url` is None (`--unwatched`: a demo without Viser)."""
+    the exports (`_time_exports`), stop their trials; (runs, wall s, exports, the demo's CPU
+    while they were driven: `cpu_parts`' CPU s per wall s, by part). Their feedback streams
+    are read unless `viser_url` is None (`--unwatched`: a demo without Viser)."""
     runs: list[SessionRun] = []
     browser = None
     if viser_tabs:
@@ -328,7 +331,7 @@ async def _soak(
     try:
         for run in runs:
             run.start = await client.acall("GET", f"/api/sessions/{run.id}/state")
-        started = time.monotonic()
+        started, cpu_start = time.monotonic(), cpu_parts()
         stop_at = started + seconds
         drivers = asyncio.gather(
             *(_drive_trials(client, run, i, stop_at) for i, run in enumerate(runs))
@@ -343,6 +346,8 @@ async def _soak(
                 why = f": {error!r}" if error is not None else ""
                 raise SoakError(f"the feedback stream of {run.id} ended during the run{why}")
         await drivers
+        driven, cpu_end = time.monotonic() - started, cpu_parts()
+        cpu = {part: (cpu_end[part] - cpu_start[part]) / driven for part in cpu_end}
         for run in runs:
             run.end = await client.acall("GET", f"/api/sessions/{run.id}/state")
         wall = time.monotonic() - started
@@ -363,7 +368,7 @@ async def _soak(
             playwright, chromium = browser
             await chromium.close()
             await playwright.stop()
-    return runs, wall, exports
+    return runs, wall, exports, cpu
 
 
 async def _time_exports(client: Client) -> dict[str, Any]:
@@ -560,13 +565,13 @@ def soak(
     try:
         loops = sum(_is_loop_process(child) for child in _children(process.pid))
         load_start = os.getloadavg()
-        idle_start, cpu_start, wall_start = _machine_idle(), _cpu_parts(process.pid), time.time()
-        runs, wall, exports = asyncio.run(
-            _soak(Client(base), viser_url, sessions, seconds, viser_tabs, data)
-        )
-        cpu_wall = time.time() - wall_start
-        cpu_end = _cpu_parts(process.pid)
-        part_cpu = {part: (cpu_end[part] - cpu_start[part]) / cpu_wall for part in cpu_end}
+        idle_start, wall_start = _machine_idle(), time.time()
+        runs, wall, exports, part_cpu = asyncio.run(
+            _soak(
+                Client(base), viser_url, sessions, seconds, viser_tabs, data,
+                lambda: _cpu_parts(process.pid),
+            )
+        )  # fmt: skip
         server_cpu = sum(part_cpu.values())
     except SoakError as error:
         try:  # a killed server's sockets close a moment before it can be reaped
