@@ -7,9 +7,9 @@ code of each of the sessions' errors.
 What only reads, without waiting (the dependencies, the list, a session's state from its
 loop's shared memory, the parameters' table), is `async def` and runs on the event loop; the
 commands, which wait for their session's loop, run in the threadpool. A sync route or
-dependency costs a hop to a worker thread and back, each a thread's wake-up and two handovers of
-the GIL: a GET state took about half its server CPU in those hops (docs/live.md), and it now
-answers while every worker waits on a command.
+dependency costs a hop to a worker thread and back, a thread's wake-up and two handovers of the
+GIL each (what that cost a GET state: docs/live.md); and a read on the event loop answers while
+every worker waits on a command.
 """
 
 from __future__ import annotations
