@@ -1,6 +1,7 @@
-"""The bulk read of a trial's samples (app/recording/bulk.py): the values SQLite holds, exactly,
-through the SQLite library `sqlite3` uses, so that one process can write and read a database
-at once without corrupting it."""
+"""The samples in bulk (app/recording/bulk.py): the read gives the values SQLite holds, exactly,
+and the writer's connection stores a block of rows exactly as `sqlite3`'s `executemany` does,
+both through the SQLite library `sqlite3` uses, so that one process can write and read a
+database at once without corrupting it."""
 
 from __future__ import annotations
 
@@ -12,8 +13,11 @@ import textwrap
 import numpy as np
 import pytest
 
-from app.recording.bulk import ROWS_AT_ONCE, read_floats
+from app.loop.samples import SAMPLE_COLUMNS
+from app.recording.bulk import ROWS_AT_ONCE, Database, read_floats
 from app.recording.reader import Reader, ReadError
+from app.recording.recorder import open_database
+from app.recording.schema import SAMPLES_PER_INSERT, insert_samples
 
 
 def _database(path, rows: list[tuple]) -> None:
@@ -49,6 +53,83 @@ def test_sqlites_own_message_when_the_query_or_the_file_is_wrong(tmp_path):
         read_floats(str(tmp_path / "missing"), "SELECT 1 WHERE ? = 1", 1)
     with pytest.raises(ReadError, match="no such table: samples"), Reader(tmp_path / "db") as db:
         db.samples(1)
+
+
+SPECIAL = [0.0, -0.0, 5e-324, np.inf, -np.inf, np.nan, 1e308, 0.1, 1.0, 2.0**53, -7.25]
+"""Values whose storage could differ: signed zeros, a subnormal, the infinities, NaN (NULL), an
+integral REAL, the largest integer a float holds exactly."""
+
+
+def _stored(path) -> list[tuple[str, ...]]:
+    """Every sample row as `typeof` and `repr` of each column (exact for floats)."""
+    columns = ", ".join(["trial_id", "k", *(f'"{name}"' for name in SAMPLE_COLUMNS)])
+    with sqlite3.connect(path) as db:
+        rows = db.execute(f"SELECT {columns} FROM samples ORDER BY trial_id, k").fetchall()
+        types = db.execute(
+            f"SELECT {', '.join(f'typeof({c})' for c in columns.split(', '))} "
+            "FROM samples ORDER BY trial_id, k"
+        ).fetchall()
+    return [tuple(map(repr, row)) + kinds for row, kinds in zip(rows, types, strict=True)]
+
+
+def test_the_writers_connection_stores_each_block_as_executemany_does(tmp_path):
+    """Blocks of no row, of fewer than SAMPLES_PER_INSERT, of exactly so many and of more, each
+    following the one before in k, for two trials; against `executemany` of one row a statement
+    with the trial id and k as integers."""
+    rng = np.random.default_rng(7)
+    sizes = [0, 1, SAMPLES_PER_INSERT - 1, SAMPLES_PER_INSERT, SAMPLES_PER_INSERT + 1, 45, 200]
+    blocks = []
+    for trial_id in (3, 12):
+        k0 = 0
+        for n in sizes:
+            rows = rng.normal(size=(n, len(SAMPLE_COLUMNS)))
+            rows.flat[: min(rows.size, len(SPECIAL))] = SPECIAL[: rows.size]
+            blocks.append((trial_id, k0, rows))
+            k0 += n
+    compiled, reference = tmp_path / "compiled.db", tmp_path / "reference.db"
+    for path in (compiled, reference):
+        open_database(path)
+    db = Database(str(compiled))
+    db.execute("BEGIN IMMEDIATE")
+    assert db.in_transaction
+    for trial_id, k0, rows in blocks:
+        db.insert_rows(trial_id, k0, rows)
+    db.execute("COMMIT")
+    assert not db.in_transaction
+    db.close()
+    db.close()  # idempotent
+    with sqlite3.connect(reference) as py:
+        for trial_id, k0, rows in blocks:
+            params = [(trial_id, k0 + i, *row) for i, row in enumerate(rows.tolist())]
+            py.executemany(insert_samples(1), params)
+
+    got, expected = _stored(compiled), _stored(reference)
+    assert len(got) == 2 * sum(sizes) and got == expected
+    values, kinds = got[0][: 2 + len(SAMPLE_COLUMNS)], got[0][2 + len(SAMPLE_COLUMNS) :]
+    assert kinds[:2] == ("integer", "integer") and {"real", "null"} <= set(kinds)
+    assert {"5e-324", "inf", "-inf", "None"} <= set(values)  # -0.0 reads back 0.0 either way
+
+
+def test_the_writers_connection_binds_the_trials_and_gives_sqlites_message(tmp_path):
+    open_database(tmp_path / "db")
+    db = Database(str(tmp_path / "db"))
+    db.execute("INSERT INTO trials(id, session_id, started_at, loops) VALUES (?, ?, ?, ?)",
+               (4, "s é", 1.5, None))  # fmt: skip
+    assert db.value("SELECT COUNT(*) FROM trials WHERE session_id = 's é' AND loops IS NULL") == 1
+    assert db.value("PRAGMA page_size") == 4096
+    with pytest.raises(sqlite3.OperationalError, match="no such table: absent"):
+        db.execute("SELECT * FROM absent")
+    with pytest.raises(sqlite3.OperationalError, match="gave no row"):
+        db.value("SELECT 1 WHERE 0")
+    with pytest.raises(TypeError, match="parameter 1 is a bytes"):
+        db.execute("SELECT ?", (b"x",))
+    db.execute(f"PRAGMA max_page_count = {db.value('PRAGMA page_count')}")
+    db.execute("BEGIN IMMEDIATE")
+    with pytest.raises(sqlite3.OperationalError, match="database or disk is full"):
+        db.insert_rows(4, 0, np.ones((400, len(SAMPLE_COLUMNS))))
+    db.close()
+    with pytest.raises(sqlite3.OperationalError, match="unable to open database file"):
+        Database(str(tmp_path / "no" / "such" / "folder" / "db"))
 
 
 STRESS = textwrap.dedent(

@@ -28,13 +28,12 @@ import numpy as np
 
 from app.loop.samples import SAMPLE_COLUMNS
 from app.recording import messages
+from app.recording.bulk import Database
 from app.recording.recorder import WRITER_NICE, metrics_of, stored_metric_params
 from app.recording.schema import (
     END_TRIAL,
     INSERT_TRIAL,
-    SAMPLES_PER_INSERT,
     TrialRow,
-    insert_samples,
 )
 from controller.metrics import MetricParams
 
@@ -58,27 +57,15 @@ class _Ending:
 
 @dataclass(frozen=True, slots=True)
 class _Samples:
-    """A block of a trial's rows as the parameters of its INSERTs (`insert_samples`): `groups`
-    of SAMPLES_PER_INSERT rows each, then the `rest`, fewer."""
+    """A block of a trial's rows, (N, len(SAMPLE_COLUMNS)), the trial's from k = k0 on."""
 
     trial_id: int
-    count: int
-    groups: list[list[float]]
-    rest: list[float]
+    k0: int
+    rows: np.ndarray
 
-    @classmethod
-    def of(cls, trial_id: int, k0: int, rows: np.ndarray) -> _Samples:
-        """`rows` (N, len(SAMPLE_COLUMNS)), the trial's from k0 on. The trial id and k go as
-        floats, which the INTEGER columns store as the integers they are."""
-        count = len(rows)
-        width = 2 + len(SAMPLE_COLUMNS)
-        table = np.empty((count, width))
-        table[:, 0] = trial_id
-        table[:, 1] = np.arange(k0, k0 + count)
-        table[:, 2:] = rows
-        whole = count - count % SAMPLES_PER_INSERT
-        groups = table[:whole].reshape(-1, SAMPLES_PER_INSERT * width).tolist()
-        return cls(trial_id, count, groups, table[whole:].ravel().tolist())
+    @property
+    def count(self) -> int:
+        return len(self.rows)
 
 
 class Writer:
@@ -107,14 +94,14 @@ class Writer:
         """Beginnings and ends of trials whose transaction failed, oldest first."""
         self.failure: str | None = None
         """Why the last transaction failed; None while writing succeeds."""
-        self.db: sqlite3.Connection | None = None
+        self.db: Database | None = None
         if db_path is None:
             return
         try:
-            self.db = sqlite3.connect(db_path, isolation_level=None)
+            self.db = Database(str(db_path))
             self.db.execute("PRAGMA synchronous=NORMAL")
             if max_bytes is not None:
-                (page,) = self.db.execute("PRAGMA page_size").fetchone()
+                page = self.db.value("PRAGMA page_size")
                 self.db.execute(f"PRAGMA max_page_count = {max(1, max_bytes // page)}")
         except sqlite3.Error as error:
             self.replies.send(messages.Status.failure(f"cannot open {db_path}", error))
@@ -136,7 +123,7 @@ class Writer:
                     k0 = self.counts.get(trial_id, 0)
                     self.counts[trial_id] = k0 + len(block)
                     self.buffers.setdefault(trial_id, []).append(block)
-                    work.append(_Samples.of(trial_id, k0, block))
+                    work.append(_Samples(trial_id, k0, block))
                 case messages.End(trial_id=trial_id, status=status, ended_at=ended_at, path=path):
                     blocks = self.buffers.pop(trial_id, [])
                     samples = self.counts.pop(trial_id, 0)
@@ -172,10 +159,7 @@ class Writer:
                     self.db.execute(END_TRIAL, (status, part.ended_at, part.metrics_json,
                                                 part.samples, part.trial_id))  # fmt: skip
                 else:
-                    if part.groups:
-                        self.db.executemany(insert_samples(SAMPLES_PER_INSERT), part.groups)
-                    if part.rest:
-                        self.db.execute(insert_samples(part.count % SAMPLES_PER_INSERT), part.rest)
+                    self.db.insert_rows(part.trial_id, part.k0, part.rows)
             self.db.execute("COMMIT")
         except sqlite3.Error as error:
             self._roll_back()
@@ -202,9 +186,9 @@ class Writer:
             return
         try:
             disk = os.statvfs(self.db_path.parent)
-            (pages,) = self.db.execute("PRAGMA page_count").fetchone()
-            (cap,) = self.db.execute("PRAGMA max_page_count").fetchone()
-            (page,) = self.db.execute("PRAGMA page_size").fetchone()
+            pages = self.db.value("PRAGMA page_count")
+            cap = self.db.value("PRAGMA max_page_count")
+            page = self.db.value("PRAGMA page_size")
         except (OSError, sqlite3.Error):
             return
         if min(disk.f_bavail * disk.f_frsize, (cap - pages) * page) >= RESUME_BYTES:
