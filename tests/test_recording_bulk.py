@@ -116,7 +116,8 @@ def test_the_writers_connection_binds_the_trials_and_gives_sqlites_message(tmp_p
     db.execute("INSERT INTO trials(id, session_id, started_at, loops) VALUES (?, ?, ?, ?)",
                (4, "s é", 1.5, None))  # fmt: skip
     assert db.value("SELECT COUNT(*) FROM trials WHERE session_id = 's é' AND loops IS NULL") == 1
-    assert db.value("PRAGMA page_size") == 4096
+    with sqlite3.connect(tmp_path / "db") as py:
+        assert db.value("PRAGMA page_size") == py.execute("PRAGMA page_size").fetchone()[0]
     with pytest.raises(sqlite3.OperationalError, match="no such table: absent"):
         db.execute("SELECT * FROM absent")
     with pytest.raises(sqlite3.OperationalError, match="gave no row"):

@@ -267,6 +267,7 @@ class Database:
 
     @property
     def in_transaction(self) -> bool:
+        """Whether a transaction is open: begun, and neither committed nor rolled back."""
         return self._db.value is not None and not _sqlite.sqlite3_get_autocommit(self._db)
 
     def close(self) -> None:
