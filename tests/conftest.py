@@ -35,10 +35,11 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 """Headless on a machine without a GPU: Viser's 3-D view renders in software WebGL."""
-PAGE_TIMEOUT_MS = 60_000
+PAGE_TIMEOUT_MS = 120_000
 """How long a Viser tab may take to show its GUI or carry out a click: software WebGL in two
 other tabs can hold both cores of the test machine for tens of seconds (a click on the mode
-selector ran past Playwright's default 30 s in one CI run)."""
+selector ran past Playwright's default 30 s in one CI run, and a third tab's "Server full" past
+60 s in another, on a slow day: that whole run took 24 min against 17). A liveness bound."""
 VIEWPORT = {"width": 1280, "height": 800}
 """The Viser tabs' size (px)."""
 FIXED_DPR = "/?fixedDpr=1"
